@@ -554,7 +554,7 @@ mod tests {
     }
 
     #[test]
-    fn ten_thousand_cycles_allocate_only_iceoryx2s_one_per_published_sample() {
+    fn ten_thousand_cycles_allocate_nothing_on_the_heap() {
         let (_g, mut sh, mut w, _n) = setup("alloc");
         let t0 = now_ns();
         let mut scan = wall_scan(t0);
@@ -604,9 +604,6 @@ mod tests {
         assert_eq!(after.0 - before.0, 10_000);
         assert!(after.1 - before.1 >= 2_000, "maps {}", after.1 - before.1);
         assert!(faults >= 3_000, "faulty cycles {faults}");
-        assert_eq!(
-            n, published,
-            "allocations beyond iceoryx2's one per published sample"
-        );
+        assert_eq!(n, 0, "{n} heap allocations ({published} samples published)");
     }
 }

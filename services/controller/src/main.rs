@@ -619,7 +619,7 @@ mod tests {
     }
 
     #[test]
-    fn ten_thousand_cycles_allocate_only_iceoryx2s_one_per_published_sample() {
+    fn ten_thousand_cycles_allocate_nothing_on_the_heap() {
         let mut r = rig("alloc");
         let t0 = now_ns();
         // warm-up: connections in both directions
@@ -667,10 +667,7 @@ mod tests {
         // every NaN cycle and the one after it (that NaN sample is still the
         // latest), except the very first, whose latest sample is warm-up's
         assert_eq!(faults, 4_999, "stale/NaN cycles seen: {faults}");
-        assert_eq!(
-            n, published,
-            "allocations beyond iceoryx2's one per published sample"
-        );
+        assert_eq!(n, 0, "{n} heap allocations ({published} samples published)");
     }
 
     /// An autopilot stand-in on a pty: streams signed ATTITUDE_QUATERNION +

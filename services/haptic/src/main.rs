@@ -746,7 +746,7 @@ mod tests {
     }
 
     #[test]
-    fn ten_thousand_cycles_allocate_only_iceoryx2s_one_per_published_sample() {
+    fn ten_thousand_cycles_allocate_nothing_on_the_heap() {
         let (_g, mut sh, mut w, _n) = setup("alloc");
         let t0 = now_ns();
         w.wall(t0, 1.2);
@@ -779,9 +779,6 @@ mod tests {
         let published = sh.published() - before;
         assert_eq!(published, 30_000, "3 samples per cycle");
         assert!(faults > 1_000, "faulty cycles {faults}");
-        assert_eq!(
-            n, published,
-            "allocations beyond iceoryx2's one per published sample"
-        );
+        assert_eq!(n, 0, "{n} heap allocations ({published} samples published)");
     }
 }

@@ -1,4 +1,5 @@
-//! Thin wrappers over iceoryx2 (`ipc::Service`) publish-subscribe ports.
+//! Thin wrappers over iceoryx2 publish-subscribe ports, of haptop's service
+//! type [`RtIpc`] (`ipc::Service` with allocation-free sample loans).
 //!
 //! - [`open_node`]: one node per process, named after the service, in the
 //!   domain given by its config prefix (`ipc_types::domain_config`).
@@ -18,6 +19,7 @@
 //!   [`leftover_files`]: the launcher's and supervisor's resource hygiene.
 
 use crate::clock::now_ns;
+use crate::rt_service::RtIpc;
 use core::fmt;
 use iceoryx2::node::{NodeCreationFailure, NodeListFailure, NodeView};
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
@@ -35,7 +37,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// The iceoryx2 node type every haptop process uses.
-pub type IpcNode = Node<ipc::Service>;
+pub type IpcNode = Node<RtIpc>;
 
 /// A sample stamped this far in the FUTURE of the reader's `now` is still
 /// accepted as fresh \[ns\]: the reader samples `now` at its wake-up and a
@@ -178,7 +180,7 @@ pub fn open_node(name: &str, domain_prefix: &str) -> Result<IpcNode, Error> {
         .name(&node_name)
         .config(&config)
         .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
+        .create::<RtIpc>()
         .map_err(Error::Node)
 }
 
@@ -202,7 +204,7 @@ fn is_transient(e: &PublishSubscribeOpenOrCreateError) -> bool {
 }
 
 /// Opens, or creates, the service of `T::TOPIC` with its QoS.
-fn open_service<T: TopicOf>(node: &IpcNode) -> Result<PsFactory<ipc::Service, T, ()>, Error> {
+fn open_service<T: TopicOf>(node: &IpcNode) -> Result<PsFactory<RtIpc, T, ()>, Error> {
     let q = T::TOPIC;
     let name = ServiceName::new(q.name)
         .map_err(|e| Error::Config(format!("invalid service name {:?}: {e:?}", q.name)))?;
@@ -236,8 +238,8 @@ fn open_service<T: TopicOf>(node: &IpcNode) -> Result<PsFactory<ipc::Service, T,
 /// sample, starting at 1).
 pub struct Pub<T: TopicOf> {
     // field order = drop order: the port before its service
-    publisher: Publisher<ipc::Service, T, ()>,
-    _service: PsFactory<ipc::Service, T, ()>,
+    publisher: Publisher<RtIpc, T, ()>,
+    _service: PsFactory<RtIpc, T, ()>,
     seq: u64,
     sent: u64,
     errors: u64,
@@ -403,8 +405,8 @@ pub fn is_fresh(t_ns: u64, now_ns: u64, max_age_ns: u64) -> bool {
 /// `T: Default` is the all-zero sample (`seq` 0 = never published) for every
 /// ipc-types sample.
 pub struct Sub<T: TopicOf + Default> {
-    subscriber: Subscriber<ipc::Service, T, ()>,
-    _service: PsFactory<ipc::Service, T, ()>,
+    subscriber: Subscriber<RtIpc, T, ()>,
+    _service: PsFactory<RtIpc, T, ()>,
     latest: T,
     have: bool,
     received: u64,
@@ -590,7 +592,7 @@ impl Census {
 pub fn census(domain_prefix: &str) -> Result<Census, Error> {
     let config = config_for(domain_prefix)?;
     let mut c = Census::default();
-    Node::<ipc::Service>::list(&config, |state| {
+    Node::<RtIpc>::list(&config, |state| {
         let (view_name, pid, alive) = match &state {
             NodeState::Alive(v) => (
                 v.details().as_ref().map(|d| d.name().to_string()),
@@ -621,7 +623,7 @@ pub fn census(domain_prefix: &str) -> Result<Census, Error> {
         CallbackProgression::Continue
     })
     .map_err(Error::ListNodes)?;
-    ipc::Service::list(&config, |s| {
+    RtIpc::list(&config, |s| {
         c.services.push(s.static_details.name().to_string());
         CallbackProgression::Continue
     })
@@ -635,7 +637,7 @@ pub fn census(domain_prefix: &str) -> Result<Census, Error> {
 pub fn cleanup_dead_nodes(domain_prefix: &str) -> Result<usize, Error> {
     let config = config_for(domain_prefix)?;
     let mut n = 0;
-    Node::<ipc::Service>::list(&config, |state| {
+    Node::<RtIpc>::list(&config, |state| {
         if let NodeState::Dead(view) = state {
             // blocking: iceoryx2 serialises dead-node cleanup process-wide
             // (a try_ fails while another thread cleans any dead node)
@@ -695,7 +697,7 @@ pub fn remove_all_resources(domain_prefix: &str) -> Result<CleanupReport, Error>
     };
 
     let mut to_remove: Vec<(ServiceName, MessagingPattern)> = Vec::new();
-    ipc::Service::list(&config, |s| {
+    RtIpc::list(&config, |s| {
         let in_use = s
             .dynamic_details
             .as_ref()
@@ -715,7 +717,7 @@ pub fn remove_all_resources(domain_prefix: &str) -> Result<CleanupReport, Error>
         let node = NodeBuilder::new()
             .config(&config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
+            .create::<RtIpc>()
             .map_err(Error::Node)?;
         for (name, pattern) in &to_remove {
             // SAFETY: no alive node uses this service (checked above), which

@@ -28,6 +28,7 @@ pub mod ipc;
 pub mod notify;
 pub mod periodic;
 pub mod rt;
+pub mod rt_service;
 pub mod service_loop;
 pub mod shutdown;
 
@@ -41,5 +42,6 @@ pub use ipc::{
 };
 pub use periodic::{PeriodicTimer, Tick};
 pub use rt::{apply, RtSettings, RtStatus, NO_RT_ENV};
+pub use rt_service::RtIpc;
 pub use service_loop::{run_periodic, run_periodic_with, CycleResult, ServiceLoop};
 pub use shutdown::shutdown_requested;

@@ -1,15 +1,15 @@
 //! "No heap allocation in any steady-state RT loop", with a counting
 //! allocator (haptop-core's, per thread).
 //!
-//! Finding (iceoryx2 0.10.0): `Publisher::loan_uninit` — hence every
-//! publish, `send_copy` and `loan` — performs exactly ONE heap allocation per
-//! sample: `SampleMutUninit::new → ChunkMutSharedState::new →
-//! <SingleThreaded as ArcSyncPolicy>::new → Rc::new` (48 bytes, freed again
-//! when the sample is sent). 0.9.x only cloned an Rc there. Receiving does
-//! not allocate. Everything of haptop's own loop machinery is
-//! allocation-free; the tests below prove both facts exactly, so that the
-//! day iceoryx2 fixes this, `iceoryx2_publish_allocates_exactly_once_per_sample`
-//! fails and the loop tests can be tightened to zero.
+//! Finding (iceoryx2 0.10.0): with the stock `ipc::Service`,
+//! `Publisher::loan_uninit` — hence every publish, `send_copy` and `loan` —
+//! performs exactly ONE heap allocation per sample: `SampleMutUninit::new →
+//! ChunkMutSharedState::new → <SingleThreaded as ArcSyncPolicy>::new →
+//! Rc::new` (48 bytes, freed again when the sample is sent). haptop's service
+//! type `RtIpc` (src/rt_service.rs) serves that state from a static pool, so
+//! publishing allocates nothing. `stock_ipc_service_allocates_once_per_sample`
+//! keeps watching the upstream behaviour: the day it fails, iceoryx2 fixed
+//! it and `RtIpc` can go back to the stock type.
 
 use haptop_core::alloc_count::{count_allocations, CountingAllocator};
 use haptop_runtime::ipc::remove_all_resources;
@@ -101,11 +101,10 @@ fn loop_machinery_with_polling_allocates_nothing_in_10000_cycles() {
 }
 
 #[test]
-fn loop_with_real_publishing_allocates_only_iceoryx2s_one_rc_per_sample() {
+fn loop_with_real_publishing_allocates_nothing_in_10000_cycles() {
     // the full machinery of a service: timer, stats, health fill AND
     // publication at 200 Hz, a full LaserScan published and polled every
-    // cycle, health polled. Every allocation is accounted for by iceoryx2's
-    // per-loan Rc: allocations == samples published, exactly.
+    // cycle, health polled
     let prefix = domain("allocloop");
     let _guard = DomainGuard(prefix.clone());
     let node = open_node("haptic", &prefix).expect("node");
@@ -142,6 +141,7 @@ fn loop_with_real_publishing_allocates_only_iceoryx2s_one_rc_per_sample() {
     }
     let health_before = lp.health_published();
     let cycles_before = lp.stats().cycles();
+    let fallbacks_before = haptop_runtime::rt_service::pool_fallbacks();
     let n = count_allocations(|| {
         // until 10 000 body runs (a `cycle` call also runs the cycles a
         // stall skipped, right after it)
@@ -149,18 +149,18 @@ fn loop_with_real_publishing_allocates_only_iceoryx2s_one_rc_per_sample() {
             lp.cycle(&mut body);
         }
     });
-    let ran = lp.stats().cycles() - cycles_before;
     let health_in_window = lp.health_published() - health_before;
     assert!(
         health_in_window >= 5,
         "only {health_in_window} health samples"
     );
-    // one LaserScan per body run, plus the health samples: exactly one
-    // allocation each (iceoryx2's loan), nothing else
     assert_eq!(
-        n,
-        ran + health_in_window,
-        "allocations beyond iceoryx2's one per published sample"
+        n, 0,
+        "{n} heap allocations in 10 000 publishing cycles ({health_in_window} health samples)"
+    );
+    assert_eq!(
+        haptop_runtime::rt_service::pool_fallbacks(),
+        fallbacks_before
     );
     assert!(health_seen >= 5);
     assert_eq!(received, lp.stats().cycles());
@@ -172,7 +172,7 @@ fn loop_with_real_publishing_allocates_only_iceoryx2s_one_rc_per_sample() {
 }
 
 #[test]
-fn iceoryx2_publish_allocates_exactly_once_per_sample() {
+fn publishing_and_receiving_allocate_nothing_whatever_the_payload() {
     let prefix = domain("allocpub");
     let _guard = DomainGuard(prefix.clone());
     let node = open_node("trajectory", &prefix).expect("node");
@@ -186,35 +186,47 @@ fn iceoryx2_publish_allocates_exactly_once_per_sample() {
         big.publish(&mut s).expect("publish");
         sub.poll().expect("poll");
     }
-    // one per sample, whatever the payload size or subscriber count
+    let before = sub.received();
     assert_eq!(
         count_allocations(|| for _ in 0..1000 {
             let _ = pb.publish(&mut v);
-        }),
-        1000
-    );
-    assert_eq!(
-        count_allocations(|| for _ in 0..1000 {
             let _ = big.publish(&mut s);
-        }),
-        1000
-    );
-    // receiving allocates nothing
-    assert_eq!(
-        count_allocations(|| for _ in 0..1000 {
             let _ = sub.poll();
         }),
         0
     );
-    for _ in 0..100 {
-        let _ = pb.publish(&mut v);
-        assert_eq!(
-            count_allocations(|| {
-                let _ = sub.poll();
-            }),
-            0
-        );
+    assert!(sub.received() >= before + 1000);
+}
+
+/// The upstream behaviour `RtIpc` works around, measured on the stock
+/// `ipc::Service` with raw iceoryx2 calls.
+#[test]
+fn stock_ipc_service_allocates_once_per_sample() {
+    use iceoryx2::prelude::*;
+    let prefix = domain("allocstock");
+    let _guard = DomainGuard(prefix.clone());
+    let config = haptop_runtime::ipc::config_for(&prefix).expect("config");
+    let node = NodeBuilder::new()
+        .config(&config)
+        .create::<ipc::Service>()
+        .expect("node");
+    let service = node
+        .service_builder(&ServiceName::new("haptop/test/stock").unwrap())
+        .publish_subscribe::<u64>()
+        .open_or_create()
+        .expect("service");
+    let publisher = service.publisher_builder().create().expect("pub");
+    let subscriber = service.subscriber_builder().create().expect("sub");
+    for i in 0..10u64 {
+        publisher.send_copy(i).expect("send");
+        while subscriber.receive().expect("recv").is_some() {}
     }
+    let n = count_allocations(|| {
+        for i in 0..1000u64 {
+            let _ = publisher.send_copy(i);
+        }
+    });
+    assert_eq!(n, 1000, "iceoryx2's stock ipc::Service: one Rc per sample");
 }
 
 /// Connecting to a NEW peer allocates (iceoryx2 maps its segments); the
@@ -242,7 +254,7 @@ fn new_connections_allocate_then_steady_state_returns() {
             let _ = sub.poll();
         }
     });
-    assert_eq!(steady, 1000, "steady state after connecting: 1 per sample");
+    assert_eq!(steady, 0, "steady state after connecting allocates nothing");
     let mut pb2 = Pub::<VehicleState>::new(&node).expect("pub2");
     let first_publish_of_new_pub = count_allocations(|| {
         let _ = pb2.publish(&mut v);
@@ -256,7 +268,7 @@ fn new_connections_allocate_then_steady_state_returns() {
             let _ = sub.poll();
         }
     });
-    assert_eq!(steady2, 1000, "steady state after a publisher joined");
+    assert_eq!(steady2, 0, "steady state after a publisher joined");
     assert!(
         first_publish_to_new_sub > 1,
         "connecting is where iceoryx2 allocates"

@@ -735,7 +735,7 @@ mod tests {
     }
 
     #[test]
-    fn ten_thousand_cycles_allocate_only_iceoryx2s_one_per_published_sample() {
+    fn ten_thousand_cycles_allocate_nothing_on_the_heap() {
         let (_g, mut sh, mut w, _n) = setup("alloc");
         let t0 = fly_north(&mut sh, &mut w, now_ns(), 20);
         let before = sh.published();
@@ -764,9 +764,6 @@ mod tests {
         let published = sh.published() - before;
         assert_eq!(published, 10_000);
         assert!(faults >= 4_000, "faulty cycles {faults}");
-        assert_eq!(
-            n, published,
-            "allocations beyond iceoryx2's one per published sample"
-        );
+        assert_eq!(n, 0, "{n} heap allocations ({published} samples published)");
     }
 }
