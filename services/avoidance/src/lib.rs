@@ -15,7 +15,7 @@
 //! Everything is pure: no I/O, no clock, no allocation in the per-scan and
 //! per-step functions.
 
-use haptop_core::{beam_body_frd, finite3, wrap_pi, UnitQuaternion, Vector3};
+use haptop_core::{finite3, wrap_pi, UnitQuaternion};
 use nalgebra::Quaternion;
 
 /// Capacity of [`Features`]: beams of a Hokuyo UTM-30LN full scan (AMIN 0 to
@@ -345,8 +345,73 @@ impl ScanGeometry {
     }
 }
 
+/// Direction of every beam of one scan geometry, computed once per geometry
+/// (§4.2): entry `i` is `[cos θ_i, −sin θ_i]` with `θ_i` =
+/// [`ScanGeometry::angle_rad`]`(i)`, the body (FRD) x and y of
+/// [`haptop_core::beam_body_frd`]`(1, θ_i)`, so that `r · entry` is that
+/// function's point bit for bit. [`project_scan`] then needs no trigonometry
+/// per beam.
+///
+/// Keyed by the exact bits of `(angle_min_rad, angle_increment_rad)`; all
+/// [`MAX_BEAMS`] entries are filled, so a scan of fewer beams with the same
+/// angles reuses the table. Lives inside [`Features`] (fixed size, no
+/// allocation); a changed geometry refills it in place.
+#[derive(Clone)]
+struct BeamTable {
+    /// `(angle_min_rad, angle_increment_rad)` bits the table was built for;
+    /// `None` = never built.
+    key: Option<(u64, u64)>,
+    /// `[cos θ_i, −sin θ_i]` \[1\].
+    dir: [[f64; 2]; MAX_BEAMS],
+}
+
+impl BeamTable {
+    const EMPTY: BeamTable = BeamTable {
+        key: None,
+        dir: [[f64::NAN; 2]; MAX_BEAMS],
+    };
+
+    /// The table of `geom` (rebuilt only when its angles changed).
+    #[inline]
+    fn prepare(&mut self, geom: &ScanGeometry) -> &[[f64; 2]; MAX_BEAMS] {
+        let key = (
+            geom.angle_min_rad.to_bits(),
+            geom.angle_increment_rad.to_bits(),
+        );
+        if self.key != Some(key) {
+            self.fill(geom);
+            self.key = Some(key);
+        }
+        &self.dir
+    }
+
+    #[cold]
+    #[inline(never)]
+    fn fill(&mut self, geom: &ScanGeometry) {
+        for (i, d) in self.dir.iter_mut().enumerate() {
+            let a = geom.angle_rad(i);
+            // The same expressions as beam_body_frd(1, a).
+            *d = [a.cos(), -a.sin()];
+        }
+    }
+}
+
+impl std::fmt::Debug for BeamTable {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("BeamTable")
+            .field(
+                "key",
+                &self
+                    .key
+                    .map(|(a, b)| (f64::from_bits(a), f64::from_bits(b))),
+            )
+            .finish_non_exhaustive()
+    }
+}
+
 /// Obstacle features of one scan in the NED x-y plane, indexed by beam.
-/// About 17 kB: keep one per service (boxed or static) and reuse it.
+/// About 35 kB (the features and the cached beam directions of the scan
+/// geometry): keep one per service (boxed or static) and reuse it.
 #[derive(Debug, Clone)]
 pub struct Features {
     /// World (NED) `[x, y]` of beam i's feature \[m\]; `[NaN, NaN]` = no feature.
@@ -355,6 +420,8 @@ pub struct Features {
     pub n: usize,
     /// Number of valid (non-NaN) features \[1\].
     pub n_valid: usize,
+    /// Beam directions of the last scan geometry [`project_scan`] saw.
+    beams: BeamTable,
 }
 
 impl Features {
@@ -364,10 +431,12 @@ impl Features {
             xy_m: [[f64::NAN; 2]; MAX_BEAMS],
             n: 0,
             n_valid: 0,
+            beams: BeamTable::EMPTY,
         }
     }
 
-    /// Clears to "no features" in place (no allocation).
+    /// Clears to "no features" in place (no allocation). Keeps the cached
+    /// beam directions (they depend on the scan geometry only).
     pub fn clear(&mut self) {
         self.xy_m = [[f64::NAN; 2]; MAX_BEAMS];
         self.n = 0;
@@ -410,38 +479,25 @@ pub struct ProjStats {
     pub scan_fault: bool,
 }
 
-/// One beam's raw reading.
-#[derive(Clone, Copy)]
-enum Beam {
-    Error,
-    OutOfRange,
-    Range(f64),
-}
-
-#[inline]
-fn classify(mm: u32, p: &AvoidParams) -> Beam {
-    if mm < ERROR_CODE_LIMIT_MM {
-        return Beam::Error;
-    }
+/// Range of a valid return \[m\], or `+∞` for no return: an error code
+/// (< [`ERROR_CODE_LIMIT_MM`]) or a range outside `[range_min_m,
+/// range_max_m]`. A valid range is always finite, so `+∞` is unambiguous;
+/// it is also what the spike test takes for a missing neighbour.
+#[inline(always)]
+fn range_or_inf(mm: u32, p: &AvoidParams) -> f64 {
     let r = f64::from(mm) * 1e-3;
-    if r < p.range_min_m || r > p.range_max_m {
-        Beam::OutOfRange
+    if mm < ERROR_CODE_LIMIT_MM || r < p.range_min_m || r > p.range_max_m {
+        f64::INFINITY
     } else {
-        Beam::Range(r)
+        r
     }
 }
 
-/// Range of a neighbour for the spike test \[m\]: no valid return counts as
-/// infinitely far (nothing there).
-#[inline]
-fn neighbour_range(ranges_mm: &[u32], j: Option<usize>, p: &AvoidParams) -> f64 {
-    match j.and_then(|j| ranges_mm.get(j)) {
-        Some(&mm) => match classify(mm, p) {
-            Beam::Range(r) => r,
-            _ => f64::INFINITY,
-        },
-        None => f64::INFINITY,
-    }
+/// `!(z <= limit)`: `z` above `limit`, or either of them NaN (one compare).
+#[inline(always)]
+#[allow(clippy::neg_cmp_op_on_partial_ord)]
+fn above_or_nan(z: f64, limit: f64) -> bool {
+    !(z <= limit)
 }
 
 /// §4.2 laser preprocessing: projects a scan onto the NED x-y plane.
@@ -461,6 +517,11 @@ fn neighbour_range(ranges_mm: &[u32], j: Option<usize>, p: &AvoidParams) -> f64 
 /// Writes `out` (all beams, NaN = no feature) and returns the counters. On a
 /// corrupt scan or pose, `out` has no features and `scan_fault` is set.
 /// No allocation.
+///
+/// Cost: each beam is classified once (its neighbours' ranges roll along),
+/// and `cos θ_i`, `sin θ_i` come from a table kept in `out` and rebuilt only
+/// when the geometry's angles change, so the loop is a few multiply-adds and
+/// compares per beam.
 pub fn project_scan(
     ranges_mm: &[u32],
     geom: &ScanGeometry,
@@ -469,7 +530,6 @@ pub fn project_scan(
     p: &AvoidParams,
     out: &mut Features,
 ) -> ProjStats {
-    out.clear();
     let mut st = ProjStats::default();
 
     let q = Quaternion::new(
@@ -482,6 +542,7 @@ pub fn project_scan(
     let pose_ok =
         finite3(&position_m) && q_norm.is_finite() && (q_norm - 1.0).abs() <= QUAT_NORM_TOL;
     if !geom.is_valid() || ranges_mm.len() != geom.n || !pose_ok {
+        out.clear();
         st.scan_fault = true;
         return st;
     }
@@ -490,47 +551,100 @@ pub fn project_scan(
     // in-process simulator and the tests use).
     let rot = UnitQuaternion::new_normalize(q).to_rotation_matrix();
     let m = rot.matrix();
+    // Rows x, y, z of R, first two columns only: a body point of a beam has
+    // z = 0 (`haptop_core::beam_body_frd`), and the third column's product
+    // with it (±0) changes no sum (at most the sign of an exact zero).
     let rm = [
-        [m[(0, 0)], m[(0, 1)], m[(0, 2)]],
-        [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
-        [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
+        [m[(0, 0)], m[(0, 1)]],
+        [m[(1, 0)], m[(1, 1)]],
+        [m[(2, 0)], m[(2, 1)]],
     ];
-    let ground_limit_z = p.ground_z_m - p.ground_margin_m;
+    let [px, py, pz] = position_m;
+    // The tests below are the documented ones; their parameters are put in
+    // a form that makes each a plain compare, with the same outcome for
+    // every value (NaN included) as `w_z > limit || w_z.is_nan()` and
+    // `d > max(spike_min_jump_m, spike_rel_jump · r)`:
+    // * ground: `!(w_z <= limit)`; a NaN limit flags NaN heights only, as
+    //   a +∞ limit does;
+    let ground_limit_z = match p.ground_z_m - p.ground_margin_m {
+        l if l.is_nan() => f64::INFINITY,
+        l => l,
+    };
+    // * spike: `f64::max` ignores a NaN operand. r > 0 is finite, so
+    //   `rel · r` is NaN only when rel is, and −∞ · r = −∞ drops out of a
+    //   max like NaN does; both NaN: the max is NaN and no compare holds,
+    //   as with a +∞ threshold.
+    let (jump_min, jump_rel) = match (p.spike_min_jump_m.is_nan(), p.spike_rel_jump.is_nan()) {
+        (false, false) => (p.spike_min_jump_m, p.spike_rel_jump),
+        (true, false) => (f64::NEG_INFINITY, p.spike_rel_jump),
+        (false, true) => (p.spike_min_jump_m, f64::NEG_INFINITY),
+        (true, true) => (f64::INFINITY, f64::NEG_INFINITY),
+    };
+    // A world point can only be non-finite when the position is within a
+    // beam's reach (at most 4.3e6 m) of overflowing: check per beam then only.
+    let check_finite = !(px.abs() < 1e300 && py.abs() < 1e300);
 
-    out.n = geom.n;
-    for (i, &mm) in ranges_mm.iter().enumerate() {
-        let r = match classify(mm, p) {
-            Beam::Error => {
-                st.n_error += 1;
-                continue;
-            }
-            Beam::OutOfRange => {
-                st.n_out_of_range += 1;
-                continue;
-            }
-            Beam::Range(r) => r,
+    let n = geom.n;
+    // Entries past the scan hold no feature (what `clear` gives); every
+    // entry of the scan is written below.
+    out.xy_m[n..].fill([f64::NAN; 2]);
+    out.n = n;
+    // cos/sin of every beam angle, computed once per geometry.
+    let dirs = &out.beams.prepare(geom)[..n];
+    let xy = &mut out.xy_m[..n];
+    let ranges = &ranges_mm[..n];
+    const NONE: [f64; 2] = [f64::NAN; 2];
+
+    // Ranges of the previous, this and the next beam [m], +∞ = no return:
+    // each beam is classified once.
+    let mut r_prev;
+    let mut r = f64::INFINITY;
+    let mut r_next = range_or_inf(ranges[0], p);
+    for i in 0..n {
+        r_prev = r;
+        r = r_next;
+        r_next = match ranges.get(i + 1) {
+            Some(&mm) => range_or_inf(mm, p),
+            None => f64::INFINITY,
         };
-        let body: Vector3<f64> = beam_body_frd(r, geom.angle_rad(i));
-        let b = [body[0], body[1], body[2]];
-        let w_of = |k: usize| position_m[k] + rm[k][0] * b[0] + rm[k][1] * b[1] + rm[k][2] * b[2];
-        let w_z = w_of(2);
-        if w_z > ground_limit_z || w_z.is_nan() {
+        if r == f64::INFINITY {
+            if ranges[i] < ERROR_CODE_LIMIT_MM {
+                st.n_error += 1;
+            } else {
+                st.n_out_of_range += 1;
+            }
+            xy[i] = NONE;
+            continue;
+        }
+        // Body (FRD) point beam_body_frd(r, θ_i) = r [cos θ_i, −sin θ_i, 0],
+        // then p_w = x + R p_b.
+        let [c, s] = dirs[i];
+        let (b0, b1) = (r * c, r * s);
+        let w_z = pz + rm[2][0] * b0 + rm[2][1] * b1;
+        if above_or_nan(w_z, ground_limit_z) {
             st.n_ground += 1;
+            xy[i] = NONE;
             continue;
         }
-        let jump = p.spike_min_jump_m.max(p.spike_rel_jump * r);
-        let r_prev = neighbour_range(ranges_mm, i.checked_sub(1), p);
-        let r_next = neighbour_range(ranges_mm, Some(i + 1), p);
-        if r_prev - r > jump && r_next - r > jump {
+        let rel = jump_rel * r;
+        let jump = if rel > jump_min { rel } else { jump_min };
+        // Both neighbours farther by more than the jump (r_prev, r_next are
+        // +∞ or finite: the rounded difference is monotonic, so the nearer
+        // neighbour decides).
+        let r_near = if r_next < r_prev { r_next } else { r_prev };
+        if r_near - r > jump {
             st.n_spike += 1;
+            xy[i] = NONE;
             continue;
         }
-        let (w_x, w_y) = (w_of(0), w_of(1));
-        if !(w_x.is_finite() && w_y.is_finite()) {
+        let w_x = px + rm[0][0] * b0 + rm[0][1] * b1;
+        let w_y = py + rm[1][0] * b0 + rm[1][1] * b1;
+        if check_finite && !(w_x.is_finite() && w_y.is_finite()) {
             st.n_error += 1;
+            xy[i] = NONE;
             continue;
         }
-        out.xy_m[i] = [w_x, w_y];
+        xy[i] = [w_x, w_y];
         st.n_valid += 1;
     }
     out.n_valid = st.n_valid as usize;
@@ -615,7 +729,22 @@ pub fn v_ob_with_memory(f: &Features, mem: &BlindMemory, x_d: [f64; 3], p: &Avoi
     out
 }
 
-/// Adds `−χ(d_i) η_i` (7) of every feature within d* to `acc`.
+/// Squared distances \[m²\] inside which [`accumulate`] takes its fast path
+/// (`sqrt(dx² + dy²)`, accurate to rounding); outside (a feature within
+/// 1e-140 m of x_d or beyond 1e140 m, where `dx² + dy²` could underflow or
+/// overflow) and for non-finite features it takes the exact `hypot` path.
+const D2_FAST_MIN: f64 = 1e-280;
+const D2_FAST_MAX: f64 = 1e280;
+
+/// Adds `−χ(d_i) η_i` (7) of every feature within d* to `acc`, counts them
+/// in `n_inside` (the N of (8)) and lowers `d_min_m` to the nearest
+/// feature's distance.
+///
+/// Distances are compared squared: a feature with `d_i² ≥ d*²` (with a
+/// margin of 1e-9 relative, so that no feature with `d_i < d*` is ever
+/// skipped) needs neither a square root nor χ; the nearest distance is the
+/// root of the least `d_i²` (the root is monotonic and correctly rounded).
+#[inline]
 fn accumulate(
     pts: &[[f64; 2]],
     x_d: [f64; 3],
@@ -623,22 +752,54 @@ fn accumulate(
     acc: &mut [f64; 2],
     out: &mut VobOut,
 ) {
+    let d_star = p.d_star_m;
+    let d2_gate = d_star * d_star * (1.0 + 1e-9);
+    let [mut ax, mut ay] = *acc;
+    let mut n_inside = out.n_inside;
+    let mut d2_min = f64::INFINITY;
+    let mut d_min_slow = f64::INFINITY;
     for xy in pts {
-        if !(xy[0].is_finite() && xy[1].is_finite()) {
-            continue;
-        }
         let (dx, dy) = (xy[0] - x_d[0], xy[1] - x_d[1]);
-        let d = dx.hypot(dy);
-        out.d_min_m = out.d_min_m.min(d);
-        if d < p.d_star_m {
-            out.n_inside += 1;
-            if d > 0.0 {
-                let c = chi(d, p);
-                acc[0] -= c * dx / d;
-                acc[1] -= c * dy / d;
+        let d2 = dx * dx + dy * dy;
+        if (D2_FAST_MIN..=D2_FAST_MAX).contains(&d2) {
+            if d2 < d2_min {
+                d2_min = d2;
+            }
+            if d2 < d2_gate {
+                let d = d2.sqrt();
+                if d < d_star {
+                    // d > 0 here: d² ≥ D2_FAST_MIN.
+                    n_inside += 1;
+                    let c = chi(d, p);
+                    ax -= c * dx / d;
+                    ay -= c * dy / d;
+                }
+            }
+        } else if let Some(d) = slow_distance(*xy, dx, dy) {
+            // A distance at the ends of the range (NaN = no feature skipped).
+            d_min_slow = d_min_slow.min(d);
+            if d < d_star {
+                n_inside += 1;
+                if d > 0.0 {
+                    let c = chi(d, p);
+                    ax -= c * dx / d;
+                    ay -= c * dy / d;
+                }
             }
         }
     }
+    *acc = [ax, ay];
+    out.n_inside = n_inside;
+    out.d_min_m = out.d_min_m.min(d2_min.sqrt()).min(d_min_slow);
+}
+
+/// [`accumulate`]'s exact path: `hypot(dx, dy)` of a finite feature, `None`
+/// for a non-finite one (no feature). Out of line: it is rare, and a libm
+/// call in the loop would make every iteration save its registers.
+#[cold]
+#[inline(never)]
+fn slow_distance(xy: [f64; 2], dx: f64, dy: f64) -> Option<f64> {
+    (xy[0].is_finite() && xy[1].is_finite()).then(|| dx.hypot(dy))
 }
 
 /// Features remembered where the scanner is blind (§4.3: it sees 270°).
@@ -852,5 +1013,93 @@ impl BlindSpot {
             },
             input_fault: false,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use haptop_core::beam_body_frd;
+
+    /// The cached beam directions are exactly `beam_body_frd(1, θ_i)`, are
+    /// rebuilt when `angle_min` or `angle_increment` change (and only then),
+    /// and survive `clear` and a change of `n` alone.
+    #[test]
+    fn beam_table_follows_the_geometry() {
+        let mut f = Features::new();
+        assert_eq!(f.beams.key, None);
+        let check = |f: &Features, g: &ScanGeometry| {
+            for i in 0..MAX_BEAMS {
+                let b = beam_body_frd(1.0, g.angle_rad(i));
+                let [c, s] = f.beams.dir[i];
+                assert_eq!(
+                    (c.to_bits(), s.to_bits()),
+                    (b[0].to_bits(), b[1].to_bits()),
+                    "beam {i}"
+                );
+            }
+        };
+        let g = ScanGeometry::default();
+        f.beams.prepare(&g);
+        check(&f, &g);
+        let key = f.beams.key;
+        assert!(key.is_some());
+        f.clear();
+        assert_eq!(f.beams.key, key, "clear keeps the table");
+        f.beams.prepare(&ScanGeometry { n: 100, ..g });
+        assert_eq!(f.beams.key, key, "n alone does not rebuild");
+        check(&f, &g);
+        for g2 in [
+            ScanGeometry {
+                angle_min_rad: g.angle_min_rad + 1e-9,
+                ..g
+            },
+            ScanGeometry {
+                angle_increment_rad: g.angle_increment_rad * 2.0,
+                n: 500,
+                ..g
+            },
+            ScanGeometry::from_pp(44, 725, 1024, 384).unwrap(),
+        ] {
+            f.beams.prepare(&g2);
+            assert_ne!(f.beams.key, key, "{g2:?} must rebuild the table");
+            check(&f, &g2);
+        }
+        // Back to the first geometry: rebuilt again, identical to the first.
+        f.beams.prepare(&g);
+        assert_eq!(f.beams.key, key);
+        check(&f, &g);
+    }
+
+    /// A scan projected into a `Features` that last saw another geometry is
+    /// bit for bit the one projected into a fresh `Features`.
+    #[test]
+    fn projection_after_a_geometry_change_uses_the_new_angles() {
+        let p = AvoidParams::default();
+        let q = [1.0, 0.0, 0.0, 0.0];
+        let pos = [0.3, -0.2, -1.0];
+        let a = ScanGeometry::default();
+        let b = ScanGeometry::from_pp(44, 725, 1024, 384).unwrap();
+        let ranges_a = vec![2000u32; a.n];
+        let ranges_b: Vec<u32> = (0..b.n as u32).map(|i| 1500 + 3 * i).collect();
+        let mut reused = Box::new(Features::new());
+        project_scan(&ranges_a, &a, pos, q, &p, &mut reused);
+        let st = project_scan(&ranges_b, &b, pos, q, &p, &mut reused);
+        let mut fresh = Box::new(Features::new());
+        let st_fresh = project_scan(&ranges_b, &b, pos, q, &p, &mut fresh);
+        assert_eq!(st, st_fresh);
+        assert_eq!(st.n_valid as usize, b.n);
+        assert_eq!((reused.n, reused.n_valid), (fresh.n, fresh.n_valid));
+        for (i, (u, v)) in reused.xy_m.iter().zip(fresh.xy_m.iter()).enumerate() {
+            assert_eq!(
+                (u[0].to_bits(), u[1].to_bits()),
+                (v[0].to_bits(), v[1].to_bits()),
+                "beam {i}"
+            );
+        }
+        // Beams past the shorter scan hold no feature.
+        assert!(reused.xy_m[b.n..]
+            .iter()
+            .all(|v| v[0].is_nan() && v[1].is_nan()));
     }
 }

@@ -65,7 +65,8 @@ pub struct AvoidanceShell {
 
 impl AvoidanceShell {
     /// Opens the ports; validates the parameters; preallocates the feature
-    /// buffers (about 60 kB, boxed).
+    /// buffers (about 80 kB, boxed: the features with their cached beam
+    /// directions, the blind memory and the published map).
     pub fn new(node: &IpcNode, p: AvoidParams) -> Result<Self, String> {
         p.validate()?;
         let e = |e: haptop_runtime::Error| e.to_string();

@@ -66,13 +66,11 @@ fn haptic_tick_within_100k_instructions() {
 }
 
 #[test]
-#[ignore = "issue 8 target missed: ~377 k instructions per full scan (sincos of each beam angle ~33 %, hypot in v_ob ~16 %, the projection loop ~36 %, v_ob ~15 %); run with --ignored"]
 fn avoidance_full_scan_within_150k_instructions() {
     check("avoidance", haptop_bench::TARGET_AVOIDANCE_INSTR);
 }
 
 #[test]
-#[ignore = "issue 8 target missed: ~155 k instructions per full MD reply (ScanDecoder::feed, ~46 per byte); run with --ignored"]
 fn scip_decode_within_100k_instructions() {
     check("scip", haptop_bench::TARGET_SCIP_INSTR);
 }

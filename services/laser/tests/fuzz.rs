@@ -100,7 +100,14 @@ fn scan_reply(rng: &mut Rng, full: bool) -> (Vec<u8>, Encoded) {
     let ranges = random_ranges(rng, n, max);
     let mut out = Vec::new();
     if gd {
+        // GS for the 2-character encoding: 2-character data behind a GD
+        // echo is a reply no sensor sends, and one flipped echo digit can
+        // make it consistent (the echo has no checksum), e.g. end 0577 →
+        // 0567 turns 30 2-character values into 20 3-character ones.
         let mut echo = *b"GD000000000001";
+        if two {
+            echo[1] = b'S';
+        }
         codec::put_digits(&mut echo[2..6], start);
         codec::put_digits(&mut echo[6..10], end);
         push_scan_reply(&mut out, &echo[..12], *b"00", ts, &ranges, chars);

@@ -231,11 +231,26 @@ enum Pending {
 
 /// The streaming SCIP 2.0 reply decoder. Fixed buffers only: after
 /// construction it never allocates.
+///
+/// Lines are found with a word-at-a-time LF search and handled in place in
+/// the caller's bytes; only a line cut by a chunk boundary is copied into the
+/// line buffer. A data line's checksum and alphabet are verified in one
+/// word-at-a-time pass, and its values are then decoded without per-character
+/// checks.
 #[derive(Debug, Clone)]
 pub struct ScanDecoder {
+    /// The start of a line cut by a chunk boundary (at most `MAX_LINE`
+    /// bytes; more sets `line_overflow`).
     line: [u8; MAX_LINE],
     line_len: usize,
     line_overflow: bool,
+    m: Machine,
+}
+
+/// Everything of the decoder but its line buffer: the reply state machine,
+/// fed one complete line at a time.
+#[derive(Debug, Clone)]
+struct Machine {
     phase: Phase,
     pending: Pending,
     kind: Kind,
@@ -264,6 +279,107 @@ impl Default for ScanDecoder {
     }
 }
 
+/// `0x01` in every byte of a word.
+const LO: u64 = u64::from_ne_bytes([0x01; 8]);
+/// `0x80` in every byte of a word.
+const HI: u64 = u64::from_ne_bytes([0x80; 8]);
+
+/// Index of the first LF in `s`, eight bytes at a time.
+#[inline]
+fn find_lf(s: &[u8]) -> Option<usize> {
+    let mut words = s.chunks_exact(8);
+    let mut at = 0;
+    for w in words.by_ref() {
+        let mut b = [0u8; 8];
+        b.copy_from_slice(w);
+        let x = u64::from_le_bytes(b) ^ (LO * u64::from(b'\n'));
+        // A zero byte of x (an LF of w) sets its high bit here; only bytes
+        // above a zero byte can be flagged falsely, so the lowest flag is
+        // the first LF.
+        let z = x.wrapping_sub(LO) & !x & HI;
+        if z != 0 {
+            return Some(at + (z.trailing_zeros() / 8) as usize);
+        }
+        at += 8;
+    }
+    words
+        .remainder()
+        .iter()
+        .position(|&c| c == b'\n')
+        .map(|k| at + k)
+}
+
+/// The byte sum of `data` (up to 16 MiB) and whether every byte
+/// lies in the code alphabet `0x30..=0x6F`, eight bytes at a time.
+#[inline]
+fn sum_and_alphabet(data: &[u8]) -> (u32, bool) {
+    const LOW7: u64 = u64::from_ne_bytes([0x7F; 8]);
+    const EVEN: u64 = u64::from_ne_bytes([0xFF, 0, 0xFF, 0, 0xFF, 0, 0xFF, 0]);
+    let mut words = data.chunks_exact(8);
+    let mut total = 0u32;
+    let mut bad = 0u64;
+    // Up to 32 words per round: 16-bit lanes hold at most 32 · 2 · 255.
+    loop {
+        let mut lanes = 0u64;
+        let mut k = 0;
+        for w in words.by_ref() {
+            let mut b = [0u8; 8];
+            b.copy_from_slice(w);
+            let w = u64::from_le_bytes(b);
+            lanes += (w & EVEN) + ((w >> 8) & EVEN);
+            // For c < 0x80: c + 0x50 has its high bit set iff c ≥ 0x30, and
+            // c + 0x10 iff c ≥ 0x70 (neither carries into the next byte).
+            let c = w & LOW7;
+            bad |= w | !(c + 0x50 * LO) | (c + 0x10 * LO);
+            k += 1;
+            if k == 32 {
+                break;
+            }
+        }
+        total += (lanes.wrapping_mul(0x0001_0001_0001_0001) >> 48) as u32;
+        if k < 32 {
+            break;
+        }
+    }
+    let mut ok = bad & HI == 0;
+    for &c in words.remainder() {
+        total += u32::from(c);
+        ok &= is_code_char(c);
+    }
+    (total, ok)
+}
+
+/// The SCIP checksum character of a byte sum.
+#[inline]
+fn checksum_of_sum(sum: u32) -> u8 {
+    (sum & 0x3F) as u8 + 0x30
+}
+
+/// Decodes whole `chars`-character values (2 or 3) of `data` into `out`,
+/// in order; returns (values written, characters used). Every character
+/// must already be known to lie in `0x30..=0x6F`: each value is then
+/// `Σ c_k 64^(n−1−k) − Σ 0x30 · 64^(n−1−k)` (the same as merging the 6-bit
+/// groups, SCIP 2.0 spec §6), with no per-character branch.
+#[inline]
+fn decode_values(data: &[u8], chars: usize, out: &mut [u32]) -> (usize, usize) {
+    let mut n = 0;
+    if chars == 3 {
+        const BIAS: u32 = 0x30 * 4096 + 0x30 * 64 + 0x30;
+        for (v, c) in out.iter_mut().zip(data.chunks_exact(3)) {
+            *v = ((u32::from(c[0]) << 12) + (u32::from(c[1]) << 6) + u32::from(c[2]))
+                .wrapping_sub(BIAS);
+            n += 1;
+        }
+    } else {
+        const BIAS: u32 = 0x30 * 64 + 0x30;
+        for (v, c) in out.iter_mut().zip(data.chunks_exact(2)) {
+            *v = ((u32::from(c[0]) << 6) + u32::from(c[1])).wrapping_sub(BIAS);
+            n += 1;
+        }
+    }
+    (n, n * chars)
+}
+
 impl ScanDecoder {
     /// A decoder waiting for the start of a reply.
     pub fn new() -> Self {
@@ -271,29 +387,31 @@ impl ScanDecoder {
             line: [0; MAX_LINE],
             line_len: 0,
             line_overflow: false,
-            phase: Phase::Echo,
-            pending: Pending::Ack,
-            kind: Kind::Other,
-            echo: [0; MAX_LINE],
-            echo_len: 0,
-            status: Status {
-                code: [0; 2],
-                scip11: false,
+            m: Machine {
+                phase: Phase::Echo,
+                pending: Pending::Ack,
+                kind: Kind::Other,
+                echo: [0; MAX_LINE],
+                echo_len: 0,
+                status: Status {
+                    code: [0; 2],
+                    scip11: false,
+                },
+                scan: Scan::empty(),
+                expected_values: 0,
+                data_chars_left: 0,
+                carry: [0; 3],
+                carry_len: 0,
+                body: [0; MAX_BODY_LINES * MAX_LINE],
+                body_len: 0,
+                spans: [(0, 0); MAX_BODY_LINES],
+                n_spans: 0,
+                expect_echo: [0; MAX_LINE],
+                expect_echo_len: 0,
+                unwrapper: TimestampUnwrapper::new(),
+                completed: None,
+                stats: DecoderStats::default(),
             },
-            scan: Scan::empty(),
-            expected_values: 0,
-            data_chars_left: 0,
-            carry: [0; 3],
-            carry_len: 0,
-            body: [0; MAX_BODY_LINES * MAX_LINE],
-            body_len: 0,
-            spans: [(0, 0); MAX_BODY_LINES],
-            n_spans: 0,
-            expect_echo: [0; MAX_LINE],
-            expect_echo_len: 0,
-            unwrapper: TimestampUnwrapper::new(),
-            completed: None,
-            stats: DecoderStats::default(),
         }
     }
 
@@ -304,41 +422,41 @@ impl ScanDecoder {
     pub fn expect_scan_echo(&mut self, cmd: Option<&[u8]>) {
         match cmd {
             Some(c) if c.len() <= MAX_LINE => {
-                self.expect_echo[..c.len()].copy_from_slice(c);
-                self.expect_echo_len = c.len();
+                self.m.expect_echo[..c.len()].copy_from_slice(c);
+                self.m.expect_echo_len = c.len();
             }
-            _ => self.expect_echo_len = 0,
+            _ => self.m.expect_echo_len = 0,
         }
     }
 
     /// Drops any partial line or reply: the next byte starts a new reply.
     /// Keeps the statistics, the expected echo and the timestamp unwrapper.
     pub fn reset(&mut self) {
-        self.completed = None;
+        self.m.completed = None;
         self.line_len = 0;
         self.line_overflow = false;
-        self.phase = Phase::Echo;
+        self.m.phase = Phase::Echo;
     }
 
     /// True when no partial reply is buffered.
     pub fn is_idle(&self) -> bool {
-        self.phase == Phase::Echo && self.line_len == 0 && !self.line_overflow
+        self.m.phase == Phase::Echo && self.line_len == 0 && !self.line_overflow
     }
 
     /// Counters since construction.
     pub fn stats(&self) -> DecoderStats {
-        self.stats
+        self.m.stats
     }
 
     /// Unwraps a timestamp of the same sensor clock the scans use (e.g. a
     /// `TM1` reading), so scans and time-sync readings share one unwrapping.
     pub fn unwrap_timestamp(&mut self, raw_ms: u32) -> u64 {
-        self.unwrapper.unwrap(raw_ms)
+        self.m.unwrapper.unwrap(raw_ms)
     }
 
     /// The unwrapper shared by scans and [`ScanDecoder::unwrap_timestamp`].
     pub fn unwrapper(&self) -> &TimestampUnwrapper {
-        &self.unwrapper
+        &self.m.unwrapper
     }
 
     /// Feeds `bytes` (any chunking) and calls `on_reply` for every reply
@@ -363,48 +481,70 @@ impl ScanDecoder {
     /// when it did, [`ScanDecoder::last_reply`] gives it until the next
     /// call. For callers that must act on a reply before decoding on.
     pub fn feed(&mut self, bytes: &[u8]) -> (usize, bool) {
-        self.completed = None;
-        for (i, &b) in bytes.iter().enumerate() {
-            self.stats.bytes += 1;
-            if b != b'\n' {
-                if self.line_len < MAX_LINE {
-                    self.line[self.line_len] = b;
-                    self.line_len += 1;
+        self.m.completed = None;
+        let mut pos = 0;
+        while let Some(k) = find_lf(&bytes[pos..]) {
+            let seg = &bytes[pos..pos + k];
+            pos += k + 1;
+            let done = if self.line_len == 0 && !self.line_overflow {
+                // The whole line is in `bytes`: handle it in place.
+                if seg.len() > MAX_LINE {
+                    self.m.end_of_line(&[], true)
                 } else {
-                    self.line_overflow = true;
+                    self.m.end_of_line(seg, false)
                 }
-                continue;
-            }
-            let done = self.end_of_line();
+            } else {
+                self.buffer(seg);
+                self.m
+                    .end_of_line(&self.line[..self.line_len], self.line_overflow)
+            };
             self.line_len = 0;
             self.line_overflow = false;
             if let Some(p) = done {
                 match p {
-                    Pending::Scan => self.stats.scans += 1,
-                    Pending::Ack => self.stats.responses += 1,
-                    Pending::Error(_) => self.stats.errors += 1,
+                    Pending::Scan => self.m.stats.scans += 1,
+                    Pending::Ack => self.m.stats.responses += 1,
+                    Pending::Error(_) => self.m.stats.errors += 1,
                 }
-                self.completed = Some(p);
-                return (i + 1, true);
+                self.m.completed = Some(p);
+                self.m.stats.bytes += pos as u64;
+                return (pos, true);
             }
         }
+        self.buffer(&bytes[pos..]);
+        self.m.stats.bytes += bytes.len() as u64;
         (bytes.len(), false)
+    }
+
+    /// Appends part of a line to the line buffer; what does not fit sets
+    /// the overflow flag (the line is rejected whole at its LF).
+    fn buffer(&mut self, seg: &[u8]) {
+        let room = MAX_LINE - self.line_len;
+        if seg.len() > room {
+            self.line_overflow = true;
+        }
+        let k = seg.len().min(room);
+        self.line[self.line_len..self.line_len + k].copy_from_slice(&seg[..k]);
+        self.line_len += k;
     }
 
     /// The reply completed by the last [`ScanDecoder::feed`], if any.
     pub fn last_reply(&self) -> Option<Reply<'_>> {
-        Some(match self.completed? {
-            Pending::Scan => Reply::Scan(&self.scan),
+        let m = &self.m;
+        Some(match m.completed? {
+            Pending::Scan => Reply::Scan(&m.scan),
             Pending::Ack => Reply::Response(Response {
-                echo: &self.echo[..self.echo_len],
-                status: self.status,
-                body: &self.body[..self.body_len],
-                spans: &self.spans[..self.n_spans],
+                echo: &m.echo[..m.echo_len],
+                status: m.status,
+                body: &m.body[..m.body_len],
+                spans: &m.spans[..m.n_spans],
             }),
             Pending::Error(e) => Reply::Error(e),
         })
     }
+}
 
+impl Machine {
     /// Rejects the current reply: skip to its end, then report `e`.
     fn fail(&mut self, e: DecodeError, line_was_empty: bool) -> Option<Pending> {
         if line_was_empty {
@@ -416,11 +556,11 @@ impl ScanDecoder {
         Some(Pending::Error(e))
     }
 
-    /// Handles one complete line (in `self.line[..self.line_len]`).
-    fn end_of_line(&mut self) -> Option<Pending> {
-        let n = self.line_len;
-        let empty = n == 0 && !self.line_overflow;
-        if self.line_overflow {
+    /// Handles one complete line `l` (without its LF; with `overflow`, a
+    /// line longer than [`MAX_LINE`] whose bytes are not kept).
+    fn end_of_line(&mut self, l: &[u8], overflow: bool) -> Option<Pending> {
+        let n = l.len();
+        if overflow {
             return match self.phase {
                 Phase::Skip => {
                     self.stats.skipped_bytes += (MAX_LINE + 1) as u64;
@@ -429,6 +569,7 @@ impl ScanDecoder {
                 _ => self.fail(DecodeError::Overflow, false),
             };
         }
+        let empty = n == 0;
         match self.phase {
             Phase::Skip => {
                 self.stats.skipped_bytes += n as u64 + 1;
@@ -442,12 +583,12 @@ impl ScanDecoder {
                     self.stats.stray_lfs += 1;
                     return None;
                 }
-                self.begin_reply();
+                self.begin_reply(l);
                 None
             }
-            Phase::Status => self.status_line(empty),
-            Phase::Timestamp => self.timestamp_line(empty),
-            Phase::Data => self.data_line(empty),
+            Phase::Status => self.status_line(l),
+            Phase::Timestamp => self.timestamp_line(l),
+            Phase::Data => self.data_line(l),
             Phase::End => {
                 if empty {
                     self.phase = Phase::Echo;
@@ -463,18 +604,19 @@ impl ScanDecoder {
                     self.fail(e, false)
                 }
             }
-            Phase::Body => self.body_line(empty),
+            Phase::Body => self.body_line(l),
         }
     }
 
-    fn begin_reply(&mut self) {
-        let n = self.line_len;
-        self.echo[..n].copy_from_slice(&self.line[..n]);
+    /// The echo line `l` (not empty) starts a reply.
+    fn begin_reply(&mut self, l: &[u8]) {
+        let n = l.len();
+        self.echo[..n].copy_from_slice(l);
         self.echo_len = n;
         self.body_len = 0;
         self.n_spans = 0;
-        let second = if n >= 2 { self.line[1] } else { 0 };
-        self.kind = match (self.line[0], second) {
+        let second = if n >= 2 { l[1] } else { 0 };
+        self.kind = match (l[0], second) {
             (b'M', b'D') => Kind::Scan {
                 continuous: true,
                 chars: 3,
@@ -491,9 +633,7 @@ impl ScanDecoder {
                 continuous: false,
                 chars: 2,
             },
-            (b'V', b'V') | (b'P', b'P') | (b'I', b'I') if n == 2 || self.line[2] == b';' => {
-                Kind::Info
-            }
+            (b'V', b'V') | (b'P', b'P') | (b'I', b'I') if n == 2 || l[2] == b';' => Kind::Info,
             _ => Kind::Other,
         };
         self.phase = Phase::Status;
@@ -566,9 +706,8 @@ impl ScanDecoder {
             })
     }
 
-    fn status_line(&mut self, empty: bool) -> Option<Pending> {
-        let n = self.line_len;
-        let l = &self.line[..n];
+    fn status_line(&mut self, l: &[u8]) -> Option<Pending> {
+        let n = l.len();
         let status = match n {
             1 => Status {
                 code: [l[0], b' '],
@@ -579,7 +718,7 @@ impl ScanDecoder {
                 scip11: false,
             },
             3 => return self.fail(DecodeError::Checksum, false),
-            _ => return self.fail(DecodeError::Malformed, empty),
+            _ => return self.fail(DecodeError::Malformed, n == 0),
         };
         self.status = status;
         match self.kind {
@@ -611,15 +750,14 @@ impl ScanDecoder {
         }
     }
 
-    fn timestamp_line(&mut self, empty: bool) -> Option<Pending> {
-        let l = &self.line[..self.line_len];
+    fn timestamp_line(&mut self, l: &[u8]) -> Option<Pending> {
         if l.len() != 5 {
             let e = if l.len() < 5 {
                 DecodeError::Truncated
             } else {
                 DecodeError::Malformed
             };
-            return self.fail(e, empty);
+            return self.fail(e, l.is_empty());
         }
         if !line_ok(l) {
             return self.fail(DecodeError::Checksum, false);
@@ -640,8 +778,13 @@ impl ScanDecoder {
         None
     }
 
-    fn data_line(&mut self, empty: bool) -> Option<Pending> {
-        let n = self.line_len;
+    /// One data block line: exactly `min(left, 64)` data characters and the
+    /// checksum. The checksum and the alphabet are verified first, in one
+    /// pass (a wrong checksum is reported as [`DecodeError::Checksum`] even
+    /// when a character is also outside the alphabet); only then are the
+    /// values decoded, each completing the one a previous line began.
+    fn data_line(&mut self, l: &[u8]) -> Option<Pending> {
+        let n = l.len();
         let want = self.data_chars_left.min(BLOCK_CHARS) + 1;
         if n != want {
             let e = if n < want {
@@ -649,32 +792,43 @@ impl ScanDecoder {
             } else {
                 DecodeError::Malformed
             };
-            return self.fail(e, empty);
+            return self.fail(e, n == 0);
         }
-        if !line_ok(&self.line[..n]) {
+        let (data, sum) = l.split_at(n - 1);
+        let (total, alphabet_ok) = sum_and_alphabet(data);
+        if checksum_of_sum(total) != sum[0] {
             return self.fail(DecodeError::Checksum, false);
         }
+        if !alphabet_ok {
+            return self.fail(DecodeError::Malformed, false);
+        }
         let chars = usize::from(self.scan.chars);
-        for i in 0..n - 1 {
-            let c = self.line[i];
-            if !is_code_char(c) {
-                return self.fail(DecodeError::Malformed, false);
-            }
-            self.carry[self.carry_len] = c;
-            self.carry_len += 1;
+        let mut data = data;
+        // Complete the value a previous line began (the alphabet of the
+        // carried characters was checked on their line).
+        if self.carry_len > 0 {
+            let k = (chars - self.carry_len).min(data.len());
+            self.carry[self.carry_len..self.carry_len + k].copy_from_slice(&data[..k]);
+            self.carry_len += k;
+            data = &data[k..];
             if self.carry_len == chars {
-                // The alphabet was checked above, so decode cannot fail here;
-                // keep the guard anyway.
-                let Some(v) = decode(&self.carry[..chars]) else {
-                    return self.fail(DecodeError::Malformed, false);
-                };
-                if self.scan.n_ranges >= MAX_STEPS {
+                let carry = self.carry;
+                if !self.push_values(&carry[..chars], chars) {
                     return self.fail(DecodeError::Overflow, false);
                 }
-                self.scan.ranges_mm[self.scan.n_ranges] = v;
-                self.scan.n_ranges += 1;
                 self.carry_len = 0;
             }
+        }
+        let whole = data.len() - data.len() % chars;
+        if !self.push_values(&data[..whole], chars) {
+            return self.fail(DecodeError::Overflow, false);
+        }
+        let tail = &data[whole..];
+        if !tail.is_empty() {
+            // Only a value straddling the line break is left over; the
+            // carry was empty (or completed) above.
+            self.carry[self.carry_len..self.carry_len + tail.len()].copy_from_slice(tail);
+            self.carry_len += tail.len();
         }
         self.data_chars_left -= n - 1;
         if self.data_chars_left == 0 {
@@ -688,13 +842,25 @@ impl ScanDecoder {
         None
     }
 
-    fn body_line(&mut self, empty: bool) -> Option<Pending> {
-        if empty {
+    /// Appends the values of `data` (whole values of verified characters)
+    /// to the scan; `false` when they do not fit in [`MAX_STEPS`].
+    #[inline]
+    fn push_values(&mut self, data: &[u8], chars: usize) -> bool {
+        let at = self.scan.n_ranges;
+        let Some(out) = self.scan.ranges_mm.get_mut(at..) else {
+            return false;
+        };
+        let (written, used) = decode_values(data, chars, out);
+        self.scan.n_ranges = at + written;
+        used == data.len()
+    }
+
+    fn body_line(&mut self, l: &[u8]) -> Option<Pending> {
+        if l.is_empty() {
             self.phase = Phase::Echo;
             return Some(Pending::Ack);
         }
-        let n = self.line_len;
-        let l = &self.line[..n];
+        let n = l.len();
         // Every accepted form keeps a prefix of the line: the whole line
         // (SCIP 1.1, no checksum), `LABEL:value` (without `;sum`), or the
         // line without its checksum character.
@@ -714,7 +880,7 @@ impl ScanDecoder {
             return self.fail(DecodeError::Overflow, false);
         }
         let a = self.body_len;
-        self.body[a..a + len].copy_from_slice(&self.line[..len]);
+        self.body[a..a + len].copy_from_slice(&l[..len]);
         self.body_len += len;
         self.spans[self.n_spans] = (a as u16, (a + len) as u16);
         self.n_spans += 1;
@@ -756,6 +922,70 @@ mod tests {
             3,
         );
         v
+    }
+
+    /// The word-at-a-time helpers agree with the plain byte loops: every
+    /// byte value at every position of a word, lengths 0 to 300, and lines
+    /// of one value repeated (the largest lane sums).
+    #[test]
+    fn word_at_a_time_helpers_match_the_byte_loops() {
+        let plain_sum = |d: &[u8]| d.iter().map(|&c| u32::from(c)).sum::<u32>();
+        let plain_ok = |d: &[u8]| d.iter().all(|&c| is_code_char(c));
+        let mut x = 0x1234_5678_9abc_def0u64;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        for len in 0..=300usize {
+            for _ in 0..8 {
+                let mut d: Vec<u8> = (0..len).map(|_| 0x30 + (next() % 64) as u8).collect();
+                if next() % 2 == 0 && len > 0 {
+                    let i = (next() % len as u64) as usize;
+                    d[i] = (next() % 256) as u8;
+                }
+                assert_eq!(sum_and_alphabet(&d), (plain_sum(&d), plain_ok(&d)), "{d:?}");
+                assert_eq!(find_lf(&d), d.iter().position(|&c| c == b'\n'), "{d:?}");
+            }
+        }
+        for c in 0..=255u8 {
+            for len in [1usize, 7, 8, 9, 16, 17, 64, 65, 256, 300] {
+                for at in [0, len / 2, len - 1] {
+                    let mut d = vec![b'0'; len];
+                    d[at] = c;
+                    assert_eq!(
+                        sum_and_alphabet(&d),
+                        (plain_sum(&d), plain_ok(&d)),
+                        "{c} at {at}/{len}"
+                    );
+                    assert_eq!(find_lf(&d), d.iter().position(|&b| b == b'\n'));
+                    // Two LFs: the first one is found.
+                    if at + 1 < len {
+                        d[at + 1] = b'\n';
+                        assert_eq!(find_lf(&d), d.iter().position(|&b| b == b'\n'));
+                    }
+                }
+                let d = vec![c; len];
+                assert_eq!(sum_and_alphabet(&d), (plain_sum(&d), plain_ok(&d)));
+            }
+        }
+        // Value decoding: every 2-character value and a sweep of 3-character
+        // ones, against `decode`.
+        let mut out = [0u32; 4];
+        for v in 0..=MAX_2 {
+            let e = encode2(v);
+            assert_eq!(decode_values(&e, 2, &mut out), (1, 2));
+            assert_eq!(out[0], v);
+        }
+        for v in (0..=MAX_3).step_by(7).chain([MAX_3]) {
+            let e = encode3(v);
+            let two = [e[0], e[1], e[2], e[0], e[1], e[2], b'0'];
+            assert_eq!(decode_values(&two, 3, &mut out), (2, 6));
+            assert_eq!((out[0], out[1]), (v, decode(&e).unwrap()));
+        }
+        // No room: nothing is written past the buffer.
+        assert_eq!(decode_values(b"000000", 3, &mut out[..1]), (1, 3));
     }
 
     #[test]
