@@ -31,6 +31,14 @@ pub const MAX_DT_S: f64 = 0.05;
 /// fault); this keeps every product in the filter finite.
 pub const MAX_ABS_INPUT: f64 = 1.0e6;
 
+/// Safe-hover entry keeps the current `x_d` (and brakes it to a stop at
+/// `a_max`) when it is within this distance of the vehicle \[m\]; farther
+/// away (a setpoint the vehicle is not tracking) `x_d` is re-based onto the
+/// vehicle with zero velocity. 0.3 m is several times the worst tracking error
+/// of a nominal flight (≈ 0.1 m in the hallway) and well below the closest
+/// allowed approach to an obstacle.
+pub const SAFE_HOVER_REBASE_M: f64 = 0.3;
+
 /// Parameters of the trajectory generator. All fields are SI, unit in the name.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrajParams {
@@ -256,10 +264,13 @@ impl TrajectoryGenerator {
     /// * Yaw: the reference moves toward `yaw_target_rad` along the shorter
     ///   way at most `yaw_rate_max_radps`; NaN target = hold the yaw reference.
     ///
-    /// Modes: `safe_hover` (entry re-bases `x̂_r` so that `x_d = x_vehicle`,
-    /// `ẋ̂_r = 0`; then `x_r` and the yaw target are ignored while `v̂_ob` still
-    /// acts; on exit `∫v̂_ob` is folded into `x̂_r`, so that the re-anchored
-    /// `x_r = x_d` causes no motion). `hold_translation`: brake `x̂_r` at
+    /// Modes: `safe_hover` (entry folds `∫v̂_ob` into `x̂_r`, so `x_d` is
+    /// continuous, and brakes `ẋ̂_r` at `a_max` to a stop: `x_d` comes to rest
+    /// `|ẋ̂_r|²/(2 a_max)` past the entry point and stays there; when `x_d` is
+    /// more than [`SAFE_HOVER_REBASE_M`] from `x_vehicle`, entry instead
+    /// re-bases `x_d = x_vehicle` at rest. Then `x_r` and the yaw target are
+    /// ignored while `v̂_ob` still acts; on exit `∫v̂_ob` is folded into
+    /// `x̂_r`, so that the re-anchored `x_r = x_d` causes no motion). `hold_translation`: brake `x̂_r` at
     /// `a_max` to a stop and hold it; `v̂_ob` still acts.
     ///
     /// Faults (reported as `input_fault`, never NaN out): non-finite or
@@ -290,16 +301,27 @@ impl TrajectoryGenerator {
 
         // Mode edges.
         if inp.safe_hover && !self.safe_hover {
-            // Entry: freeze x_d at the vehicle with zero filter velocity.
-            let target = if sane3(&inp.x_vehicle) {
-                v3(inp.x_vehicle)
+            // Entry. x_d = x̂_r + ∫v̂_ob becomes the hold target.
+            let x_d = self.xr_hat + self.ob_int;
+            let vehicle_ok = sane3(&inp.x_vehicle);
+            let near = vehicle_ok && (x_d - v3(inp.x_vehicle)).norm() <= SAFE_HOVER_REBASE_M;
+            if near {
+                // The vehicle is tracking x_d: keep it continuous and brake
+                // its velocity to a stop at a_max below (a step to zero
+                // velocity would make the vehicle overshoot the hold point).
+                self.xr_hat = x_d;
             } else {
-                fault = true;
-                self.xr_hat + self.ob_int
-            };
-            self.xr_hat = target;
+                // x_d is not where the vehicle is (or the vehicle position is
+                // unusable): freeze at the vehicle, else at x_d, at rest.
+                if vehicle_ok {
+                    self.xr_hat = v3(inp.x_vehicle);
+                } else {
+                    fault = true;
+                    self.xr_hat = x_d;
+                }
+                self.xr_hat_dot = Vector3::zeros();
+            }
             self.ob_int = Vector3::zeros();
-            self.xr_hat_dot = Vector3::zeros();
         } else if !inp.safe_hover && self.safe_hover {
             // Exit: fold the avoidance offset into x̂_r; x_d is unchanged.
             self.xr_hat += self.ob_int;
@@ -309,9 +331,7 @@ impl TrajectoryGenerator {
 
         // Eq. (4), semi-implicit Euler.
         let v_old = self.xr_hat_dot;
-        let v_new = if self.safe_hover {
-            Vector3::zeros()
-        } else if inp.hold_translation || !x_r_ok || !v_ob_ok {
+        let v_new = if self.safe_hover || inp.hold_translation || !x_r_ok || !v_ob_ok {
             // Brake at a_max to an exact stop.
             let speed = v_old.norm();
             if speed <= p.a_max_mps2 * dt {

@@ -534,11 +534,17 @@ mod tests {
             s.v_d_mps,
             moving.v_d_mps
         );
-        // stage 2: 250 ms after the fault began: safe hover at the vehicle
+        // stage 2: 250 ms after the fault began: safe hover where the hold
+        // braked x_d to (the vehicle tracks it: no re-base, no jump)
+        let held = s.x_d_m;
         let (s, _, _) = cycles(&mut sh, &mut w, t, 12, x_now, None, 1, [0.0; 3]);
         assert_eq!(s.mode, Mode::SafeHover as u8);
-        for (i, x) in x_now.iter().enumerate() {
-            assert!((s.x_d_m[i] - x).abs() < 1e-9, "{:?}", s.x_d_m);
+        for i in 0..3 {
+            assert!(
+                (s.x_d_m[i] - held[i]).abs() < 0.01,
+                "{:?} {held:?}",
+                s.x_d_m
+            );
             assert!(s.v_d_mps[i].abs() < 1e-9, "{:?}", s.v_d_mps);
         }
     }
@@ -629,7 +635,19 @@ mod tests {
         assert_eq!(sh.cycle(t1).fault_bits, 0);
         let s = w.last();
         assert_eq!(s.mode, Mode::SafeHover as u8);
-        assert!((s.x_d_m[0] - X0[0]).abs() < 1e-9);
+        // x_d stays continuous next to the vehicle and brakes to rest,
+        // whatever the (fresh) joystick asks
+        assert!((s.x_d_m[0] - X0[0]).abs() < trajectory::SAFE_HOVER_REBASE_M);
+        let mut t1 = t1;
+        for _ in 0..100 {
+            t1 += P_NS;
+            w.all_fresh(t1, X0, [X0[0] + 1.0, X0[1], X0[2]]);
+            w.supervisor(t1, Mode::SafeHover);
+            sh.cycle(t1);
+        }
+        let s = w.last();
+        assert_eq!(s.mode, Mode::SafeHover as u8);
+        assert_eq!(s.v_d_mps, [0.0; 3]);
         // Startup also holds
         let t2 = t1 + P_NS;
         w.all_fresh(t2, X0, [X0[0] + 1.0, X0[1], X0[2]]);

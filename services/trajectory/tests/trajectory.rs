@@ -109,7 +109,7 @@ fn obstacle_filter_has_unit_dc_gain() {
 /// Safe hover: x_d frozen at x_vehicle with zero velocity, x_r ignored, but
 /// v̂_ob still moves the setpoint.
 #[test]
-fn safe_hover_freezes_at_vehicle_and_avoidance_still_acts() {
+fn safe_hover_brakes_x_d_to_a_stop_and_avoidance_still_acts() {
     let mut g = TrajectoryGenerator::new(TrajParams::default(), [0.0, 0.0, -1.0], 0.0);
     // Fly toward north so the filter has velocity.
     for _ in 0..400 {
@@ -122,6 +122,8 @@ fn safe_hover_freezes_at_vehicle_and_avoidance_still_acts() {
         before.v_d
     );
 
+    // The vehicle tracks x_d (7 cm behind): entry keeps x_d continuous and
+    // brakes it to a stop at a_max, |v|²/(2 a_max) further on.
     let x_vehicle = [before.x_d[0] - 0.07, 0.03, -0.98];
     let mut inp = TrajInput {
         x_r: [20.0, 0.0, -1.0],
@@ -129,24 +131,48 @@ fn safe_hover_freezes_at_vehicle_and_avoidance_still_acts() {
         x_vehicle,
         ..Default::default()
     };
+    let a_max = TrajParams::default().a_max_mps2;
+    let v0 = norm(before.v_d);
     let o = g.step(&inp, DT);
+    assert!(o.safe_hover);
     assert!(
-        norm(sub(o.x_d, x_vehicle)) < 1e-12,
-        "{:?} vs {x_vehicle:?}",
+        norm(sub(o.x_d, before.x_d)) <= v0 * DT + 1e-9,
+        "x_d jumped on entry: {:?} -> {:?}",
+        before.x_d,
         o.x_d
     );
-    assert_eq!(o.v_d, [0.0; 3]);
-    assert_eq!(o.xr_hat_ddot, [0.0; 3]);
-    assert!(o.safe_hover);
-
+    assert!(norm(o.xr_hat_ddot) <= a_max + 1e-9);
     // Operator input changes wildly: ignored.
+    let mut o = o;
+    let mut steps = 1;
+    while norm(o.v_d) > 0.0 {
+        inp.x_r = [-50.0 + steps as f64, 30.0, 5.0];
+        inp.x_vehicle = [9.0, 9.0, 9.0]; // only used on entry
+        o = g.step(&inp, DT);
+        assert!(norm(o.xr_hat_ddot) <= a_max + 1e-9, "{:?}", o.xr_hat_ddot);
+        steps += 1;
+        assert!(steps < 1000, "never stopped");
+    }
+    let stop_s = steps as f64 * DT;
+    assert!(
+        (stop_s - v0 / a_max).abs() <= 2.0 * DT,
+        "stopped after {stop_s} s, braking at a_max takes {} s",
+        v0 / a_max
+    );
+    let run = norm(sub(o.x_d, before.x_d));
+    let ideal = v0 * v0 / (2.0 * a_max);
+    assert!(
+        (run - ideal).abs() < v0 * 2.0 * DT,
+        "braking distance {run} m, ideal {ideal} m"
+    );
+    let hold = o.x_d;
     for k in 0..400 {
         inp.x_r = [-50.0 + k as f64, 30.0, 5.0];
-        inp.x_vehicle = [9.0, 9.0, 9.0]; // only used on entry
         let o = g.step(&inp, DT);
-        assert!(norm(sub(o.x_d, x_vehicle)) < 1e-12);
+        assert!(norm(sub(o.x_d, hold)) < 1e-12);
         assert_eq!(o.v_d, [0.0; 3]);
     }
+    let x_vehicle = hold;
 
     // A person walks up: v_ob = 0.5 m/s east, for 1 s.
     inp.v_ob = [0.0, 0.5, 0.0];
@@ -182,6 +208,43 @@ fn safe_hover_freezes_at_vehicle_and_avoidance_still_acts() {
 
 /// hold_translation brakes x̂_r within a_max to a stop in v/a_max, then holds;
 /// v̂_ob still acts.
+#[test]
+fn safe_hover_far_from_the_vehicle_rebases_onto_it_at_rest() {
+    let mut g = TrajectoryGenerator::new(TrajParams::default(), [0.0, 0.0, -1.0], 0.0);
+    for _ in 0..100 {
+        g.step(&input_at([5.0, 0.0, -1.0]), DT);
+    }
+    let x_d = g.output().x_d;
+    // the vehicle is 0.5 m away from its setpoint: do not trust x_d
+    let x_vehicle = [x_d[0] - 0.5, 0.0, -1.0];
+    let inp = TrajInput {
+        x_r: [5.0, 0.0, -1.0],
+        safe_hover: true,
+        x_vehicle,
+        ..Default::default()
+    };
+    let o = g.step(&inp, DT);
+    assert!(norm(sub(o.x_d, x_vehicle)) < 1e-12, "{:?}", o.x_d);
+    assert_eq!(o.v_d, [0.0; 3]);
+    // a NaN vehicle position on entry: freeze at x_d, at rest, flagged
+    let mut g = TrajectoryGenerator::new(TrajParams::default(), [0.0, 0.0, -1.0], 0.0);
+    for _ in 0..100 {
+        g.step(&input_at([5.0, 0.0, -1.0]), DT);
+    }
+    let x_d = g.output().x_d;
+    let o = g.step(
+        &TrajInput {
+            safe_hover: true,
+            x_vehicle: [f64::NAN; 3],
+            ..Default::default()
+        },
+        DT,
+    );
+    assert!(o.input_fault);
+    assert!(norm(sub(o.x_d, x_d)) < 1e-12);
+    assert_eq!(o.v_d, [0.0; 3]);
+}
+
 #[test]
 fn hold_decelerates_within_a_max_and_holds() {
     let p = TrajParams::default();
