@@ -68,7 +68,13 @@ impl Flight {
 
     /// `haptop sim SCENARIO --out … --vehicle-domain …` as a child.
     pub fn start(&self, scenario: &str, extra: &[&str]) -> Child {
-        Command::new(haptop())
+        self.start_exe(&haptop(), scenario, extra)
+    }
+
+    /// The same with another `haptop` executable (whose directory holds the
+    /// service binaries it starts).
+    pub fn start_exe(&self, exe: &Path, scenario: &str, extra: &[&str]) -> Child {
+        Command::new(exe)
             .args(["sim", scenario, "--quiet", "--out"])
             .arg(&self.out)
             .arg("--vehicle-domain")

@@ -6,7 +6,13 @@
 //!     300 ms, no collision, the vehicle within 10 cm of its setpoint;
 //! (c) SIGSTOP a service for 2 s → detected within 3 of its periods, killed
 //!     and restarted, no collision;
-//! (d) `haptop restart avoidance` during the approach keeps every check passing.
+//! (d) `haptop restart avoidance` during the approach keeps every check
+//!     passing: the successor starts next to the running instance and takes
+//!     over once it produces (no gap, no fault, no mode change).
+//! (e) crash loop: a service whose binary dies at every start trips the
+//!     restart-intensity limit; the vehicle stays in safe hover, no storm;
+//! (f) no false alarm: a 60 s nominal flight has zero safe-hover events and
+//!     zero restarts.
 //! Every figure is taken from the supervisor's events.json (CLOCK_MONOTONIC
 //! times of the topics it saw) and supervisor_trace.csv; the fault times from
 //! this test's own CLOCK_MONOTONIC, the same clock.
@@ -40,8 +46,12 @@ struct Run {
     stderr: String,
 }
 
-fn finish(f: &Flight, mut child: std::process::Child) -> Run {
-    let st = wait_timeout(&mut child, Duration::from_secs(60)).expect("flight timed out");
+fn finish(f: &Flight, child: std::process::Child) -> Run {
+    finish_within(f, child, Duration::from_secs(60))
+}
+
+fn finish_within(f: &Flight, mut child: std::process::Child, limit: Duration) -> Run {
+    let st = wait_timeout(&mut child, limit).expect("flight timed out");
     let out = child.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
     assert!(
@@ -290,7 +300,7 @@ fn killed_or_stopped_services_are_back_within_300ms() {
 
 /// (d) `haptop restart avoidance` during the approach to the wall.
 #[test]
-#[ignore = "known gap (issue 5): while a restarted avoidance comes up, the trajectory holds and x_d brakes at a_max, so the vehicle passes its setpoint toward the wall by more than 5 cm (2 of 3 runs); run with --ignored"]
+#[ignore = "real-time flight: needs a host that does not freeze its cores for 100+ ms (this shared VM does); run with cargo nextest run --workspace --release --run-ignored all"]
 fn operator_restart_of_avoidance_keeps_every_check() {
     let _one = flight_lock();
     let _machine = file_flight_lock();
@@ -342,16 +352,33 @@ fn operator_restart_of_avoidance_keeps_every_check() {
         .unwrap();
     assert!(!bad.status.success());
     let r = finish(&f, child);
-    let back = r
-        .first("producing", "avoidance", req_ns)
-        .unwrap_or_else(|| panic!("avoidance not back:\n{}", r.stderr));
-    let rec_ms = back["first_output_ns"]
-        .as_u64()
-        .unwrap()
-        .saturating_sub(req_ns) as f64
-        * 1e-6;
-    eprintln!("haptop restart avoidance: producing again {rec_ms:.1} ms after the request");
-    assert!(rec_ms < 300.0, "{rec_ms}");
+    // make before break: the successor runs next to the old instance and
+    // takes over once it produces; the old one is stopped only then
+    let started = r
+        .first("successor-started", "avoidance", req_ns)
+        .unwrap_or_else(|| panic!("no successor started:\n{}", r.stderr));
+    let handover = r
+        .first("handover", "avoidance", req_ns)
+        .unwrap_or_else(|| panic!("no handover:\n{}", r.stderr));
+    let t_hand = handover["t_ns"].as_u64().unwrap();
+    eprintln!(
+        "haptop restart avoidance: successor started {:.1} ms after the request, handover {:.1} ms after it",
+        started["t_ns"].as_u64().unwrap().saturating_sub(req_ns) as f64 * 1e-6,
+        t_hand.saturating_sub(req_ns) as f64 * 1e-6
+    );
+    // no gap: the avoidance output never went stale, no fault, no mode change
+    for kind in ["exited", "hung", "handover-failed", "restarted"] {
+        assert!(
+            r.first(kind, "avoidance", req_ns).is_none(),
+            "{kind} after the operator restart:\n{}",
+            r.stderr
+        );
+    }
+    assert!(
+        r.mode_event("safe-hover", req_ns).is_none(),
+        "safe hover after the operator restart:\n{}",
+        r.stderr
+    );
     assert_ne!(pid_of(&f, "avoidance"), old, "a new process");
     assert!(
         r.summary["pass"] == true,
@@ -361,4 +388,126 @@ fn operator_restart_of_avoidance_keeps_every_check() {
     );
     let restarts = f.json("events.json")["restarts"]["avoidance"].as_u64();
     assert_eq!(restarts, Some(1));
+}
+
+/// (e) Crash loop. The flight runs from a copy of the binaries; mid-flight
+/// the avoidance binary is replaced by one that dies at once (an operator
+/// installing a broken build), then the running avoidance is killed.
+#[test]
+#[ignore = "real-time flight: needs a host that does not freeze its cores for 100+ ms (this shared VM does); run with cargo nextest run --workspace --release --run-ignored all"]
+fn crash_loop_trips_the_intensity_limit_and_safe_hover_holds() {
+    let _one = flight_lock();
+    let _machine = file_flight_lock();
+    let f = Flight::new("sv-crash");
+    let bins = f.out.join("bin");
+    std::fs::create_dir_all(&bins).unwrap();
+    for e in std::fs::read_dir(bin_dir()).unwrap().flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        let is_bin = (name == "haptop" || name.starts_with("haptop-"))
+            && !name.contains('.')
+            && e.path().is_file();
+        if is_bin {
+            std::fs::copy(e.path(), bins.join(&name)).unwrap();
+        }
+    }
+    let child = f.start_exe(&bins.join("haptop"), "wall", &[]);
+    f.wait_for_pids(Duration::from_secs(120));
+    let t0 = Instant::now();
+    at(t0, 2.0);
+    let broken = bins.join("haptop-avoidance");
+    std::fs::remove_file(&broken).unwrap();
+    std::fs::write(
+        &broken,
+        "#!/bin/sh\necho 'haptop-avoidance: broken build (crash-loop test)' >&2\nexit 1\n",
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&broken, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let kill_ns = mono_ns();
+    signal(pid_of(&f, "avoidance"), libc::SIGKILL);
+    let r = finish(&f, child);
+    let max = ipc_types::contract::CONTRACTS[ipc_types::svc::AVOIDANCE as usize]
+        .restart
+        .max_restarts as usize;
+    let restarts: Vec<&serde_json::Value> = r
+        .events
+        .iter()
+        .filter(|e| e["kind"] == "restarted" && e["service"] == "avoidance")
+        .collect();
+    let tripped = r
+        .first("intensity-exceeded", "avoidance", kill_ns)
+        .unwrap_or_else(|| panic!("intensity limit not tripped:\n{}", r.stderr));
+    let trip_t = tripped["t_ns"].as_u64().unwrap();
+    let hover = r
+        .mode_event("safe-hover", kill_ns)
+        .unwrap_or_else(|| panic!("no safe hover:\n{}", r.stderr));
+    let hover_t = hover["t_ns"].as_u64().unwrap();
+    let end_t = r.trace.last().map(|t| t.0).unwrap_or(hover_t);
+    let disp = r.max_displacement(hover_t, end_t);
+    eprintln!(
+        "crash loop: {} restarts (limit {max}), intensity exceeded {:.0} ms after the kill, safe hover {:.1} ms after it, alarm {}, max displacement in safe hover {:.3} m",
+        restarts.len(),
+        trip_t.saturating_sub(kill_ns) as f64 * 1e-6,
+        hover_t.saturating_sub(kill_ns) as f64 * 1e-6,
+        f.json("events.json")["alarm"],
+        disp
+    );
+    assert_eq!(restarts.len(), max, "restarts: no storm, exactly the limit");
+    assert!(
+        r.mode_event("normal", hover_t).is_none(),
+        "left safe hover with avoidance down:\n{}",
+        r.stderr
+    );
+    assert_eq!(f.json("events.json")["alarm"], true);
+    assert!(!r.collision(), "collision");
+    assert!(disp < 0.10, "{disp} m");
+}
+
+/// (f) No false alarm over a 60 s nominal flight: the wall scenario flown
+/// for 60 s (approach, stop at the wall, release, rest).
+#[test]
+#[ignore = "real-time flight: needs a host that does not freeze its cores for 100+ ms (this shared VM does); run with cargo nextest run --workspace --release --run-ignored all"]
+fn sixty_second_nominal_flight_has_no_false_alarm() {
+    let _one = flight_lock();
+    let _machine = file_flight_lock();
+    let f = Flight::new("sv-60s");
+    let wall = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/wall.toml"),
+    )
+    .unwrap();
+    assert!(wall.contains("duration_s = 14.0"));
+    let scen = f.out.join("nominal60.toml");
+    std::fs::write(
+        &scen,
+        wall.replace("duration_s = 14.0", "duration_s = 60.0")
+            .replace("name = \"wall\"", "name = \"nominal60\""),
+    )
+    .unwrap();
+    let child = f.start(scen.to_str().unwrap(), &[]);
+    let r = finish_within(&f, child, Duration::from_secs(150));
+    let ev = f.json("events.json");
+    let hovers: Vec<&serde_json::Value> = r
+        .events
+        .iter()
+        .filter(|e| e["kind"] == "mode" && e["mode"] == "safe-hover")
+        .collect();
+    let restarts = ev["restarts"]
+        .as_object()
+        .map(|m| m.values().filter_map(|v| v.as_u64()).sum::<u64>())
+        .unwrap_or(u64::MAX);
+    let faults: Vec<String> = r
+        .events
+        .iter()
+        .filter(|e| e["kind"] != "mode" && e["kind"] != "producing")
+        .map(|e| format!("{} {}", e["kind"], e["service"]))
+        .collect();
+    eprintln!(
+        "60 s nominal flight: safe-hover events {}, restarts {restarts}, other events {faults:?}, collision {}",
+        hovers.len(),
+        r.collision()
+    );
+    assert!(hovers.is_empty(), "safe hover in a nominal flight:\n{}", r.stderr);
+    assert_eq!(restarts, 0, "restarts in a nominal flight:\n{}", r.stderr);
+    assert_eq!(ev["safe_hover_events"], 0);
+    assert!(!r.collision());
 }

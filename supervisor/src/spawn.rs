@@ -175,7 +175,7 @@ fn newest<T: TopicOf + Default>(sub: &mut Sub<T>) -> Option<u64> {
 }
 
 /// One supervisor event as recorded in `events.json`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Default)]
 pub struct EventRecord {
     /// CLOCK_MONOTONIC \[ns\].
     pub t_ns: u64,
@@ -184,7 +184,10 @@ pub struct EventRecord {
     /// The process concerned ("" = supervisor-wide).
     pub service: String,
     /// `mode`, `exited`, `hung`, `restart-requested`, `restarted`,
-    /// `producing`, `intensity-exceeded`, `start-timeout`, `stall`, `spawn-failed`.
+    /// `producing`, `intensity-exceeded`, `start-timeout`, `stall`,
+    /// `spawn-failed`; operator restarts: `successor-started`, `handover`
+    /// (the successor produces, the predecessor is told to stop),
+    /// `handover-failed`.
     pub kind: String,
     /// Mode entered (mode events).
     #[serde(skip_serializing_if = "String::is_empty")]
@@ -304,6 +307,21 @@ struct Slot {
     running: bool,
     restarts: u32,
     last_fault: String,
+    /// An operator restart in progress: the new instance, started next to
+    /// the running one, and when \[CLOCK_MONOTONIC ns\].
+    successor: Option<(Proc, u64)>,
+}
+
+/// How long a successor may take to publish its first health sample before
+/// the operator restart falls back to kill-and-restart \[ns\].
+const HANDOVER_TIMEOUT_NS: u64 = 3_000_000_000;
+
+/// A predecessor told to stop after a handover: SIGTERM, SIGKILL after
+/// [`STOP_GRACE`], reaped by the check loop.
+struct Retiring {
+    proc: Proc,
+    since: Instant,
+    killed: bool,
 }
 
 fn fly(a: &SpawnArgs) -> Result<i32> {
@@ -370,6 +388,7 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
             running: true,
             restarts: 0,
             last_fault: String::new(),
+            successor: None,
         });
         for name in FLIGHT_SERVICES {
             let Some((idx, spec)) = service_by_name(name) else {
@@ -395,6 +414,7 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
                 running: true,
                 restarts: 0,
                 last_fault: String::new(),
+                successor: None,
             });
         }
         Ok(())
@@ -472,6 +492,10 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
     let period = Duration::from_nanos(ipc_types::contract::limits::CHECK_PERIOD_NS);
     let mut next = Instant::now();
     let mut tick: u64 = 0;
+    let mut retiring: Vec<Retiring> = Vec::new();
+    // (service, pid) of the health samples of this check: a successor is
+    // producing once its own health sample arrives
+    let mut health_pids: Vec<(u32, u32)> = Vec::with_capacity(64);
     loop {
         next += period;
         let now = Instant::now();
@@ -481,12 +505,15 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
             next = now; // stalled: no burst of catch-up checks
         }
         tick += 1;
+        health_pids.clear();
         let _ = vhealth.poll_each(|h| {
             last.insert(h.service, *h);
+            health_pids.push((h.service, h.pid));
         });
         if let Some(g) = ghealth.as_mut() {
             let _ = g.poll_each(|h| {
                 last.insert(h.service, *h);
+                health_pids.push((h.service, h.pid));
             });
         }
         let now_t = now_ns();
@@ -579,11 +606,118 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
         }
         if let Some(srv) = server.as_ref() {
             for name in srv.take_restart_requests() {
-                if let Some((i, _)) = service_by_name(&name) {
-                    obs.procs[i as usize].restart_requested = true;
+                let Some((i, _)) = service_by_name(&name) else {
+                    continue;
+                };
+                // Make before break: a running service gets its successor
+                // next to it (every topic allows a second publisher) and is
+                // stopped only once the successor produces, so its consumers
+                // never see a gap. A service that is down is restarted by
+                // the failsafe as usual.
+                match slots.iter_mut().find(|s| s.idx == i as usize) {
+                    Some(s) if s.running && s.successor.is_none() => {
+                        let mut r = EventRecord {
+                            t_ns: now_t,
+                            t_s: now_t.saturating_sub(t0) as f64 * 1e-9,
+                            service: name.clone(),
+                            kind: "restart-requested".into(),
+                            detail: format!("operator; pid {} keeps running", s.proc.pid()),
+                            ..Default::default()
+                        };
+                        log_event(&r);
+                        records.push(r.clone());
+                        match launch::spawn(&a.bin_dir, &name, &s.args, s.log.as_deref()) {
+                            Ok(p) => {
+                                r.kind = "successor-started".into();
+                                r.detail = format!("pid {}", p.pid());
+                                log_event(&r);
+                                records.push(r);
+                                s.successor = Some((p, now_t));
+                            }
+                            Err(err) => {
+                                r.kind = "handover-failed".into();
+                                r.detail = format!("{err:#}; kill and restart instead");
+                                log_event(&r);
+                                records.push(r);
+                                obs.procs[i as usize].restart_requested = true;
+                            }
+                        }
+                    }
+                    Some(s) if s.successor.is_some() => {} // already under way
+                    _ => obs.procs[i as usize].restart_requested = true,
                 }
             }
         }
+        // Successors: producing → hand over; dead or too slow → fall back.
+        for s in slots.iter_mut() {
+            let Some((succ, since)) = s.successor.as_mut() else {
+                continue;
+            };
+            let name = SERVICES[s.idx].name;
+            let pid = succ.pid();
+            let base = EventRecord {
+                t_ns: now_t,
+                t_s: now_t.saturating_sub(t0) as f64 * 1e-9,
+                service: name.to_string(),
+                ..Default::default()
+            };
+            let produced = health_pids
+                .iter()
+                .any(|&(svc_i, p)| svc_i as usize == s.idx && p == pid);
+            let exited = launch::try_reap(succ);
+            if produced && exited.is_none() && s.running {
+                let r = EventRecord {
+                    kind: "handover".into(),
+                    duration_ns: now_t.saturating_sub(*since),
+                    detail: format!("pid {} → pid {pid}", s.proc.pid()),
+                    ..base
+                };
+                log_event(&r);
+                records.push(r);
+                let Some((succ, _)) = s.successor.take() else {
+                    continue;
+                };
+                let old = std::mem::replace(&mut s.proc, succ);
+                launch::signal(old.pid(), libc::SIGTERM);
+                retiring.push(Retiring {
+                    proc: old,
+                    since: Instant::now(),
+                    killed: false,
+                });
+                s.restarts += 1;
+                pids.insert(name.to_string(), pid);
+                let _ = write_pids(&pids);
+            } else if exited.is_some() || now_t.saturating_sub(*since) > HANDOVER_TIMEOUT_NS {
+                let r = EventRecord {
+                    kind: "handover-failed".into(),
+                    detail: match exited {
+                        Some(st) => format!("successor pid {pid} exited ({st})"),
+                        None => format!("successor pid {pid} produced nothing in 3 s"),
+                    },
+                    ..base
+                };
+                log_event(&r);
+                records.push(r);
+                let Some((mut succ, _)) = s.successor.take() else {
+                    continue;
+                };
+                if exited.is_none() {
+                    launch::signal(pid, libc::SIGKILL);
+                    let _ = succ.child.wait();
+                }
+                // the running instance stays; its own faults are handled as usual
+            }
+        }
+        retiring.retain_mut(|r| {
+            if launch::try_reap(&mut r.proc).is_some() {
+                return false;
+            }
+            if !r.killed && r.since.elapsed() > STOP_GRACE {
+                launch::signal(r.proc.pid(), libc::SIGKILL);
+                r.killed = true;
+            }
+            true
+        });
 
         events.clear();
         let v = fs.step(&obs, &mut events);
@@ -711,7 +845,16 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
         .iter()
         .map(|s| (SERVICES[s.idx].name.to_string(), s.restarts))
         .collect();
-    let mut procs: Vec<Proc> = slots.into_iter().map(|s| s.proc).collect();
+    let mut procs: Vec<Proc> = Vec::with_capacity(slots.len() + retiring.len());
+    for s in slots {
+        procs.push(s.proc);
+        if let Some((p, _)) = s.successor {
+            procs.push(p);
+        }
+    }
+    // a predecessor still retiring: reaped here, its status is not the service's
+    let mut old: Vec<Proc> = retiring.into_iter().map(|r| r.proc).collect();
+    let _ = launch::stop_all(&mut old, STOP_GRACE);
     for (name, st) in launch::stop_all(&mut procs, STOP_GRACE) {
         exits.entry(name).or_insert_with(|| {
             st.map(|s| s.to_string())
