@@ -203,12 +203,17 @@ pub struct ObstacleMap {
 
 /// Avoidance output: the repulsive velocity (7)(8) and the blind-spot gate.
 /// Producer: `avoidance` at 100 Hz. Consumer: `trajectory`.
+///
+/// v2: `scan_t_ns` (provenance for the scan → attitude-target latency).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("haptop::ObstacleVelocity.v1")]
+#[type_name("haptop::ObstacleVelocity.v2")]
 #[repr(C)]
 pub struct ObstacleVelocity {
     pub t_ns: u64,
     pub seq: u64,
+    /// `t_ns` (acquisition) of the `LaserScan` whose features v_ob was
+    /// computed from \[ns\]; 0 when no scan was used (`laser_ok = 0`).
+    pub scan_t_ns: u64,
     /// v_ob (8), NED \[m/s\].
     pub v_ob_mps: [f64; 3],
     /// Distance from x_d to the nearest feature \[m\] (inf when none).
@@ -226,12 +231,18 @@ pub struct ObstacleVelocity {
 
 /// The reference trajectory (6). Producer: `trajectory` at 200 Hz.
 /// Consumers: `controller`, `avoidance` (x_d), `haptic` (F_err, eq. 10).
+///
+/// v2: `scan_t_ns` (provenance for the scan → attitude-target latency).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("haptop::TrajectorySetpoint.v1")]
+#[type_name("haptop::TrajectorySetpoint.v2")]
 #[repr(C)]
 pub struct TrajectorySetpoint {
     pub t_ns: u64,
     pub seq: u64,
+    /// `scan_t_ns` of the `ObstacleVelocity` whose v_ob this step used (the
+    /// last good one while a short avoidance fault is held) \[ns\]; 0 when
+    /// none was used.
+    pub scan_t_ns: u64,
     /// x_d \[m\].
     pub x_d_m: [f64; 3],
     /// ẋ_d \[m/s\].
@@ -255,12 +266,23 @@ pub struct TrajectorySetpoint {
 
 /// Attitude/thrust target for the LL autopilot (24)(18) — the content of
 /// MAVLink `SET_ATTITUDE_TARGET`. Producer: `controller` at 200 Hz.
+///
+/// v2: `scan_t_ns` and `written_ns` (the scan → attitude-target latency is
+/// `written_ns − scan_t_ns` of the first written command with a new
+/// `scan_t_ns`).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("haptop::AttitudeCommand.v1")]
+#[type_name("haptop::AttitudeCommand.v2")]
 #[repr(C)]
 pub struct AttitudeCommand {
     pub t_ns: u64,
     pub seq: u64,
+    /// `scan_t_ns` of the `TrajectorySetpoint` this command was computed
+    /// from (of the held one while the setpoint is stale) \[ns\]; 0 when none.
+    pub scan_t_ns: u64,
+    /// CLOCK_MONOTONIC right after the `SET_ATTITUDE_TARGET` frame carrying
+    /// this command was written to the serial port \[ns\]; 0 when it was not
+    /// (no `--autopilot`, link lost, or the port took only part of it).
+    pub written_ns: u64,
     /// Desired attitude, body → NED, `[w, x, y, z]` (body z = η_d).
     pub q_d_wxyz: [f64; 4],
     /// Desired thrust direction η_d.
@@ -459,5 +481,41 @@ mod tests {
         assert_eq!(core::mem::size_of::<JoystickSetpoint>(), 96);
         assert_eq!(core::mem::size_of::<LaserScan>(), 48 + 4 * MAX_BEAMS + 4);
         assert_eq!(core::mem::size_of::<VehicleState>(), 128);
+        assert_eq!(core::mem::size_of::<ObstacleVelocity>(), 72);
+        assert_eq!(core::mem::size_of::<TrajectorySetpoint>(), 168);
+        assert_eq!(core::mem::size_of::<AttitudeCommand>(), 136);
+    }
+
+    #[test]
+    fn provenance_stamps_follow_the_header() {
+        // v2 types: the stamps sit right after (t_ns, seq), as in ObstacleMap,
+        // and the padding stays at the end (no implicit padding inside).
+        use core::mem::offset_of;
+        assert_eq!(offset_of!(ObstacleMap, scan_t_ns), 16);
+        assert_eq!(offset_of!(ObstacleVelocity, scan_t_ns), 16);
+        assert_eq!(offset_of!(TrajectorySetpoint, scan_t_ns), 16);
+        assert_eq!(offset_of!(AttitudeCommand, scan_t_ns), 16);
+        assert_eq!(offset_of!(AttitudeCommand, written_ns), 24);
+        assert_eq!(offset_of!(ObstacleVelocity, _pad) + 2, 72);
+        assert_eq!(offset_of!(TrajectorySetpoint, _pad) + 6, 168);
+        assert_eq!(offset_of!(AttitudeCommand, _pad) + 7, 136);
+        let z = AttitudeCommand::zeroed();
+        assert_eq!((z.scan_t_ns, z.written_ns), (0, 0));
+        assert_eq!(ObstacleVelocity::default().scan_t_ns, 0);
+        assert_eq!(TrajectorySetpoint::default().scan_t_ns, 0);
+    }
+
+    #[test]
+    fn changed_types_carry_a_new_version() {
+        let v = unsafe {
+            [
+                ObstacleVelocity::type_name(),
+                TrajectorySetpoint::type_name(),
+                AttitudeCommand::type_name(),
+            ]
+        };
+        for n in v {
+            assert!(n.ends_with(".v2"), "{n}");
+        }
     }
 }

@@ -9,7 +9,10 @@
 //! - every cycle: v_ob of eq. (7)(8) for the latest x_d
 //!   ([`avoidance::v_ob_with_memory`]) and the blind-spot gate of §4.3
 //!   ([`avoidance::BlindSpot::step_mode`], on the operator's displacement
-//!   x_r − x̂_r), published as `ObstacleVelocity`.
+//!   x_r − x̂_r), published as `ObstacleVelocity`, stamped with the
+//!   `scan_t_ns` (acquisition time) of the scan its features come from
+//!   (0 while `laser_ok = 0`): the first hop of the scan → attitude-target
+//!   latency (docs/latency.md).
 //!
 //! Faults (DESIGN.md failure table, counted in the health sample):
 //! - laser scan stale (> [`LASER_MAX_AGE_NS`] = 3 scan periods), corrupt
@@ -252,6 +255,13 @@ impl ServiceShell for AvoidanceShell {
         };
 
         self.vel = ObstacleVelocity {
+            // provenance: the scan whose features this v_ob comes from
+            // (the last one projected), none while the laser is not ok
+            scan_t_ns: if laser_ok && self.have_features {
+                self.last_scan.1
+            } else {
+                0
+            },
             v_ob_mps: v_ob,
             d_min_m,
             yaw_target_rad: yaw_target,
@@ -552,6 +562,52 @@ mod tests {
         let o = w.out();
         assert_eq!(o.hold_translation, 0);
         assert!(o.yaw_target_rad.is_nan());
+    }
+
+    #[test]
+    fn the_output_carries_the_acquisition_stamp_of_the_scan_it_used() {
+        let (_g, mut sh, mut w, _n) = setup("provenance");
+        let t = now_ns();
+        // no scan yet: no provenance
+        w.all_fresh(t);
+        sh.cycle(t);
+        assert_eq!(w.out().scan_t_ns, 0);
+        // a scan acquired 22 ms ago (a UTM-30LN scan arrives ~19 ms after
+        // its step 0): its acquisition stamp, not the arrival, is carried
+        let t1 = t + P_NS;
+        let acq1 = t1 - 22_000_000;
+        w.all_fresh(t1);
+        w.scan.publish_stamped(&mut wall_scan(acq1)).expect("pub");
+        sh.cycle(t1);
+        let o = w.out();
+        assert_eq!((o.laser_ok, o.scan_t_ns), (1, acq1));
+        assert_eq!(sh.last_velocity().scan_t_ns, acq1);
+        // between scans v_ob follows x_d on the same features: same stamp
+        let t2 = t1 + P_NS;
+        w.all_fresh(t2);
+        sh.cycle(t2);
+        assert_eq!(w.out().scan_t_ns, acq1);
+        // the next scan
+        let t3 = t2 + P_NS;
+        let acq2 = acq1 + 25_000_000;
+        w.all_fresh(t3);
+        w.scan.publish_stamped(&mut wall_scan(acq2)).expect("pub");
+        sh.cycle(t3);
+        assert_eq!(w.out().scan_t_ns, acq2);
+        // the laser goes stale: laser_ok = 0 and no scan used
+        let t4 = acq2 + LASER_MAX_AGE_NS + 5_000_000;
+        w.all_fresh(t4);
+        assert_eq!(sh.cycle(t4).fault_bits, fault::LASER_STALE);
+        let o = w.out();
+        assert_eq!((o.laser_ok, o.scan_t_ns), (0, 0));
+        // a corrupt scan: none either
+        let t5 = t4 + P_NS;
+        w.all_fresh(t5);
+        let mut bad = wall_scan(t5);
+        bad.n_ranges = 0;
+        w.scan.publish_stamped(&mut bad).expect("pub");
+        sh.cycle(t5);
+        assert_eq!(w.out().scan_t_ns, 0);
     }
 
     #[test]

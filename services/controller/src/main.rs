@@ -16,6 +16,11 @@
 //! Each is counted in the health sample (`fault::TRAJECTORY_STALE`,
 //! `VEHICLE_STALE`, `INPUT_IMPLAUSIBLE`).
 //!
+//! Provenance (docs/latency.md): each `AttitudeCommand` carries the
+//! `scan_t_ns` of the setpoint it was computed from (of the held one while
+//! the setpoint is stale; 0 before any), so that the world can measure the
+//! scan → SET_ATTITUDE_TARGET latency as `written_ns − scan_t_ns`.
+//!
 //! # Over MAVLink (`--autopilot PATH [--mavlink-key FILE]`, issue 4)
 //!
 //! The vehicle state comes from the autopilot's MAVLink 2 stream on the
@@ -24,7 +29,9 @@
 //! published as `VehicleState` (stamped with its acquisition time) for the
 //! other services; each cycle's (24)/(18) target leaves as
 //! `SET_ATTITUDE_TARGET` (normalised thrust `hover_thrust_norm · T/(m g)`)
-//! and is also published as `AttitudeCommand` for the record. Frames are
+//! and is also published as `AttitudeCommand` for the record, after the
+//! write, with `written_ns` = CLOCK_MONOTONIC right after the port took the
+//! whole frame (0 when it did not). Frames are
 //! signed with the key in FILE (refused when group/world readable).
 //! Link loss (no valid state for longer than `link_loss_limit_s`, 0.1 s) is
 //! `fault::DEVICE_STALE | VEHICLE_STALE` in the health sample, and the
@@ -56,6 +63,8 @@ pub const VEHICLE_MAX_AGE_NS: u64 = 20_000_000;
 struct Hold {
     x_d_m: [f64; 3],
     yaw_d_rad: f64,
+    /// `scan_t_ns` of the setpoint held (0: the vehicle's own position).
+    scan_t_ns: u64,
 }
 
 /// The MAVLink side: the serial port, the companion link and the
@@ -111,16 +120,26 @@ impl Mav {
         Some(vs)
     }
 
-    /// Queues and writes the SET_ATTITUDE_TARGET.
-    fn send(&mut self, now_ns: u64, q_d_wxyz: [f64; 4], thrust_norm: f64) {
-        if self
+    /// Queues and writes the SET_ATTITUDE_TARGET. Returns CLOCK_MONOTONIC
+    /// right after the write when the port took the whole frame, else 0
+    /// (refused target, port closed or full: what is left is written by a
+    /// later cycle, and a later command's stamp covers it).
+    fn send(&mut self, now_ns: u64, q_d_wxyz: [f64; 4], thrust_norm: f64) -> u64 {
+        let queued = self
             .link
-            .send_attitude_target(now_ns, q_d_wxyz, thrust_norm)
-        {
+            .send_attitude_target(now_ns, q_d_wxyz, thrust_norm);
+        if queued {
             self.sent += 1;
         }
+        // the new frame is the outbox's tail: written when all of it is
+        let end = self.link.outbox().len();
         let n = self.port.write(Instant::now(), self.link.outbox());
         self.link.consume_outbox(n);
+        if queued && end > 0 && n >= end {
+            haptop_runtime::now_ns()
+        } else {
+            0
+        }
     }
 }
 
@@ -219,6 +238,7 @@ impl ServiceShell for ControllerShell {
             self.last_good = Some(Hold {
                 x_d_m: s.x_d_m,
                 yaw_d_rad: s.yaw_d_rad,
+                scan_t_ns: s.scan_t_ns,
             });
         }
 
@@ -243,6 +263,7 @@ impl ServiceShell for ControllerShell {
                         let h = *self.last_good.get_or_insert(Hold {
                             x_d_m: v.x_m,
                             yaw_d_rad: haptop_core::yaw_of_wxyz(v.q_wxyz),
+                            scan_t_ns: 0,
                         });
                         CtrlInput {
                             x_m: v.x_m,
@@ -260,7 +281,14 @@ impl ServiceShell for ControllerShell {
         if target.input_fault {
             faults |= fault::INPUT_IMPLAUSIBLE;
         }
+        // provenance: the setpoint used (or held); level hover uses none
+        let scan_t_ns = match (&vs, &sp) {
+            (None, _) => 0,
+            (Some(_), Some(s)) => s.scan_t_ns,
+            (Some(_), None) => self.last_good.map(|h| h.scan_t_ns).unwrap_or(0),
+        };
         self.cmd = AttitudeCommand {
+            scan_t_ns,
             q_d_wxyz: target.q_d_wxyz,
             eta_d: target.eta_d,
             gamma_mps2: target.gamma_mps2,
@@ -269,13 +297,14 @@ impl ServiceShell for ControllerShell {
             holding: holding as u8,
             ..AttitudeCommand::zeroed()
         };
-        let _ = self.out.publish(&mut self.cmd);
         if let Some(m) = self.mav.as_mut() {
             // Link lost: send nothing; the autopilot's failsafe holds.
             if faults & fault::DEVICE_STALE == 0 {
-                m.send(now_ns, target.q_d_wxyz, target.thrust_norm);
+                self.cmd.written_ns = m.send(now_ns, target.q_d_wxyz, target.thrust_norm);
             }
         }
+        // published after the serial write, so that it carries written_ns
+        let _ = self.out.publish(&mut self.cmd);
         CycleResult::faults(faults)
     }
 }
@@ -616,6 +645,108 @@ mod tests {
         let e = expected(x, x, [0.0; 3], [0.0; 3], 0.0);
         assert_eq!(c.q_d_wxyz, e.q_d_wxyz);
         assert!((c.eta_d[2] - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_command_carries_the_scan_stamp_of_the_setpoint_it_used() {
+        let mut r = rig("provenance");
+        let now = now_ns();
+        let x = [0.0, 0.0, -1.0];
+        let scan = now - 40_000_000;
+        r.vs.publish_stamped(&mut vehicle(x, now)).expect("pub");
+        r.sp.publish_stamped(&mut TrajectorySetpoint {
+            scan_t_ns: scan,
+            ..setpoint([0.2, 0.0, -1.0], [0.0; 3], now)
+        })
+        .expect("pub");
+        r.shell.cycle(now);
+        let c = received(&mut r);
+        // no serial port (iceoryx2 only): never written
+        assert_eq!((c.scan_t_ns, c.written_ns), (scan, 0));
+        assert_eq!(r.shell.last_command().scan_t_ns, scan);
+        // the setpoint goes stale: the held x_d's stamp
+        let later = now + TRAJECTORY_MAX_AGE_NS + 10_000_000;
+        r.vs.publish_stamped(&mut vehicle(x, later)).expect("pub");
+        assert_eq!(r.shell.cycle(later).fault_bits, fault::TRAJECTORY_STALE);
+        let c = received(&mut r);
+        assert_eq!((c.holding, c.scan_t_ns), (1, scan));
+        // vehicle state stale: level hover, computed from no setpoint
+        let later = later + VEHICLE_MAX_AGE_NS + 5_000_000;
+        r.sp.publish_stamped(&mut TrajectorySetpoint {
+            scan_t_ns: scan + 25_000_000,
+            ..setpoint([0.2, 0.0, -1.0], [0.0; 3], later)
+        })
+        .expect("pub");
+        assert_eq!(r.shell.cycle(later).fault_bits, fault::VEHICLE_STALE);
+        assert_eq!(received(&mut r).scan_t_ns, 0);
+        // before any setpoint, holding the vehicle's own position: none
+        let mut r = rig("provenance0");
+        r.vs.publish_stamped(&mut vehicle(x, now)).expect("pub");
+        r.shell.cycle(now);
+        assert_eq!(received(&mut r).scan_t_ns, 0);
+    }
+
+    #[test]
+    fn over_mavlink_the_command_is_stamped_when_its_frame_was_written() {
+        let prefix = format!("hctl_{}_written_", std::process::id());
+        let _guard = DomainGuard(prefix.clone());
+        let node = open_node("controller", &prefix).expect("node");
+        let world = open_node("world", &prefix).expect("node");
+        let mut sp = Pub::<TrajectorySetpoint>::new(&world).expect("pub");
+        let mut cmd = Sub::<AttitudeCommand>::new(&world).expect("sub");
+        let pty = mavlink_link::pty::Pty::open().expect("pty");
+        let dev = pty.slave_path().display().to_string();
+        let mav = Mav::new(&node, &dev, None).expect("mav");
+        let mut shell = ControllerShell::new(&node, CtrlParams::default())
+            .expect("shell")
+            .with_mavlink(mav);
+        let cfg = |c| mavlink_link::EndpointConfig {
+            system_id: 1,
+            component_id: c,
+            link_id: 0,
+        };
+        let mut ap = FakeAutopilot {
+            pty,
+            ep: mavlink_link::Endpoint::new(cfg(1), None, 0),
+            rx: mavlink_link::Endpoint::new(cfg(2), None, 0),
+            targets: 0,
+        };
+        // no autopilot state yet: nothing is written, written_ns = 0
+        let t = now_ns();
+        shell.cycle(t);
+        assert!(cmd.poll().expect("poll"));
+        assert_eq!(cmd.latest().expect("cmd").written_ns, 0);
+        let mut stamped = 0;
+        for k in 0..40u32 {
+            ap.stream(1000 + 5 * k);
+            std::thread::sleep(std::time::Duration::from_millis(1));
+            let t = now_ns();
+            let scan = t - 30_000_000;
+            sp.publish_stamped(&mut TrajectorySetpoint {
+                scan_t_ns: scan,
+                ..setpoint([0.0, 0.0, -1.0], [0.0; 3], t)
+            })
+            .expect("pub");
+            let res = shell.cycle(t);
+            let after = now_ns();
+            ap.drain();
+            assert!(cmd.poll().expect("poll"));
+            let c = *cmd.latest().expect("cmd");
+            if res.fault_bits & fault::VEHICLE_STALE == 0 {
+                assert_eq!(c.scan_t_ns, scan);
+            }
+            if res.fault_bits & fault::DEVICE_STALE == 0 {
+                // written within this cycle, published after the write
+                assert!(c.written_ns >= t && c.written_ns <= after, "{c:?}");
+                assert!(c.written_ns <= c.t_ns, "{c:?}");
+                stamped += 1;
+            } else {
+                assert_eq!(c.written_ns, 0);
+            }
+            std::thread::sleep(std::time::Duration::from_millis(4));
+        }
+        assert!(stamped >= 30, "only {stamped} of 40 commands written");
+        assert!(ap.targets >= 30, "{} targets received", ap.targets);
     }
 
     #[test]

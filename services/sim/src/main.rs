@@ -37,6 +37,19 @@
 //! every `LaserScan` the driver published (arrival, acquisition stamp, seq,
 //! sensor time) and every change of the avoidance's `laser_ok`, so the
 //! detection and recovery times can be measured from the topics.
+//!
+//! # End-to-end latency (issue 8, docs/latency.md)
+//!
+//! Every flight also writes `latency.json`: for each laser scan, from its
+//! host acquisition stamp (`LaserScan::t_ns`) to the first
+//! `SET_ATTITUDE_TARGET` reflecting it written to the serial port
+//! (`AttitudeCommand::written_ns` of the first written command whose
+//! `scan_t_ns` is new), p50/p99/max over the flight, with the hops in
+//! between (scan arrival as the world sees it, the first `ObstacleVelocity`
+//! and the first `TrajectorySetpoint` carrying the scan's stamp). Without the
+//! autopilot on a pty there is no serial port: the command's publication is
+//! the end point, and the report says so. The tracker ([`e2e::E2e`]) is
+//! preallocated; the 1 kHz tick does not allocate for it.
 
 use haptop_runtime::{ipc, now_ns, IpcNode, Pub, RtSettings, ServiceLoop, Sub};
 use ipc_types::*;
@@ -145,14 +158,17 @@ impl Ports {
         })
     }
 
-    fn poll(&mut self) {
+    /// Polls every input; the three streams that carry a scan's provenance
+    /// go sample by sample through the latency tracker (`record`: while the
+    /// scenario clock runs).
+    fn poll(&mut self, lat: &mut e2e::E2e, record: bool) {
         // A failed receive is counted inside Sub; the last good sample stays.
         let _ = self.device_cmd.poll();
-        let _ = self.attitude.poll();
+        let _ = self.obstacle.poll_each(|o| lat.obstacle(o));
+        let _ = self.trajectory.poll_each(|s| lat.setpoint(s));
+        let _ = self.attitude.poll_each(|a| lat.command(a, record));
         let _ = self.setpoint.poll();
         let _ = self.haptic.poll();
-        let _ = self.trajectory.poll();
-        let _ = self.obstacle.poll();
     }
 }
 
@@ -389,10 +405,19 @@ impl LaserDev {
         }
     }
 
-    /// Records the driver's scans and the avoidance's laser_ok.
-    fn record(&mut self, now: u64, laser_in: &mut Sub<LaserScan>, ob: Option<&ObstacleVelocity>) {
+    /// Records the driver's scans (also their arrival, for the latency
+    /// tracker) and the avoidance's laser_ok.
+    fn record(
+        &mut self,
+        now: u64,
+        laser_in: &mut Sub<LaserScan>,
+        ob: Option<&ObstacleVelocity>,
+        lat: &mut e2e::E2e,
+    ) {
         let (scans, dropped) = (&mut self.scans, &mut self.records_dropped);
+        let rx_ns = now_ns();
         let _ = laser_in.poll_each(|s| {
+            lat.scan_arrived(s.t_ns, rx_ns);
             if scans.len() < scans.capacity() {
                 scans.push(ScanRec {
                     rx_ns: now,
@@ -578,6 +603,7 @@ struct SimProc {
     start_ns: u64,
     failure: Option<String>,
     dev: Devices,
+    lat: e2e::E2e,
 }
 
 impl SimProc {
@@ -588,7 +614,13 @@ impl SimProc {
     /// One 1 ms tick. No allocation once flying (the recorder was reserved).
     fn tick(&mut self, wake_ns: u64) -> haptop_runtime::CycleResult {
         let p = &mut self.ports;
-        p.poll();
+        let recording = self.flying && (self.rec.rows.len() as u64) < self.n_steps;
+        p.poll(&mut self.lat, recording);
+        if let (Some(l), Some(li)) = (self.dev.laser.as_mut(), p.laser_in.as_mut()) {
+            // at the tick's start: the scans' arrival is seen as early as
+            // the 1 kHz poll can
+            l.record(wake_ns, li, p.obstacle.latest(), &mut self.lat);
+        }
         if let Some(ap) = self.dev.autopilot.as_mut() {
             ap.receive(&mut self.world);
         }
@@ -635,7 +667,10 @@ impl SimProc {
                     self.scan.ranges_mm[..n].copy_from_slice(&w.scan_mm[..n]);
                     self.scan.sensor_t_ms = (t * 1000.0).round() as u64;
                     self.scan.t_ns = 0;
-                    let _ = laser.publish(&mut self.scan);
+                    if laser.publish(&mut self.scan).is_ok() {
+                        // the direct hand-over: acquired = published
+                        self.lat.scan_arrived(self.scan.t_ns, self.scan.t_ns);
+                    }
                 }
             }
             if let Some(l) = self.dev.laser.as_mut() {
@@ -663,9 +698,6 @@ impl SimProc {
         if let Some(l) = self.dev.laser.as_mut() {
             let s = &self.world.vehicle.state;
             l.serve(wake_ns, s.x_m, s.q_wxyz, self.world.t_s());
-            if let Some(li) = p.laser_in.as_mut() {
-                l.record(wake_ns, li, p.obstacle.latest());
-            }
         }
         if let Some(vp) = p.vehicle_state.as_mut() {
             let mut vs = vehicle_sample(&self.world);
@@ -744,6 +776,13 @@ fn run(args: Args) -> Result<bool, String> {
         n_ranges: world.laser.params().n_beams.min(MAX_BEAMS) as u32,
         ..LaserScan::zeroed()
     };
+    // a stale report must not pass for this flight's
+    let _ = std::fs::remove_file(args.out.join(e2e::FILE));
+    // 40 Hz scans over the flight, with room for a faster scanner
+    let lat = e2e::E2e::new(
+        (world.scenario.duration_s * 80.0) as usize + 64,
+        dev.autopilot.is_none(),
+    );
     let mut st = SimProc {
         world,
         ports,
@@ -755,6 +794,7 @@ fn run(args: Args) -> Result<bool, String> {
         start_ns: now_ns(),
         failure: None,
         dev,
+        lat,
     };
     let mut next_progress_s = 0.0;
     while !haptop_runtime::shutdown_requested() && st.failure.is_none() && !st.done() {
@@ -771,6 +811,7 @@ fn run(args: Args) -> Result<bool, String> {
         rec,
         failure,
         dev,
+        lat,
         ..
     } = st;
     lp.publish_health(now_ns());
@@ -788,6 +829,16 @@ fn run(args: Args) -> Result<bool, String> {
         }
     }
     drop(dev);
+    if failure.is_none() {
+        let r = lat.report();
+        eprintln!("haptop-sim: {}", e2e::summary_line(&r));
+        let path = args.out.join(e2e::FILE);
+        let text = serde_json::to_string_pretty(&r).unwrap_or_default() + "\n";
+        if let Err(e) = std::fs::create_dir_all(&args.out).and_then(|_| std::fs::write(&path, text))
+        {
+            eprintln!("haptop-sim: writing {}: {e}", path.display());
+        }
+    }
     if let Some(f) = failure {
         return Err(f);
     }
@@ -802,4 +853,421 @@ fn run(args: Args) -> Result<bool, String> {
     sim::report::write_outputs(&args.out, &world.scenario, &summary, &rec.rows, &cp)
         .map_err(|e| format!("writing {}: {e}", args.out.display()))?;
     Ok(summary.pass)
+}
+
+/// The scan → SET_ATTITUDE_TARGET latency (issue 8, "End to end").
+///
+/// Each hop's producer copies the provenance stamp of its input: avoidance
+/// puts the scan's `t_ns` in `ObstacleVelocity::scan_t_ns`, trajectory copies
+/// it into `TrajectorySetpoint::scan_t_ns`, the controller into
+/// `AttitudeCommand::scan_t_ns` and stamps `written_ns` after the serial
+/// write. The world sees every sample of the three streams (`poll_each`)
+/// and keeps, per stream, the first sample that carried each new stamp; the
+/// first command with a new stamp closes the scan's record. Everything is
+/// preallocated: no allocation per sample.
+mod e2e {
+    use ipc_types::{AttitudeCommand, ObstacleVelocity, TrajectorySetpoint, SERVICES};
+
+    /// The report's file name in the out dir.
+    pub const FILE: &str = "latency.json";
+    /// Scans remembered per stream (a scan's chain takes ≲ 2 scan periods).
+    const RING: usize = 32;
+
+    /// The target of issue 8: one controller period + 1 ms \[ns\].
+    pub fn target_ns() -> u64 {
+        let c = &SERVICES[ipc_types::svc::CONTROLLER as usize];
+        c.period_us * 1_000 + 1_000_000
+    }
+
+    /// For each new provenance stamp of one stream, when it first appeared.
+    #[derive(Clone, Copy)]
+    pub struct FirstSeen {
+        ring: [(u64, u64); RING],
+        next: usize,
+        newest: u64,
+    }
+
+    impl FirstSeen {
+        pub const fn new() -> Self {
+            Self {
+                ring: [(0, 0); RING],
+                next: 0,
+                newest: 0,
+            }
+        }
+
+        /// A sample stamped `scan` at `t`; only a stamp newer than every
+        /// earlier one is a first appearance.
+        #[inline]
+        pub fn see(&mut self, scan: u64, t: u64) {
+            if scan != 0 && scan > self.newest {
+                self.newest = scan;
+                self.ring[self.next] = (scan, t);
+                self.next = (self.next + 1) % RING;
+            }
+        }
+
+        /// When `scan` first appeared (0: not seen, or forgotten).
+        #[inline]
+        pub fn get(&self, scan: u64) -> u64 {
+            self.ring
+                .iter()
+                .find(|e| e.0 == scan)
+                .map(|e| e.1)
+                .unwrap_or(0)
+        }
+    }
+
+    /// One scan's way to the autopilot \[ns, CLOCK_MONOTONIC; 0 = unknown\].
+    #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+    pub struct Record {
+        /// Acquisition (`LaserScan::t_ns`, step 0 of the sweep).
+        pub scan_t_ns: u64,
+        /// When the world saw the scan on iceoryx2 (≤ 1 tick after the
+        /// driver published it; = `scan_t_ns` in the direct hand-over).
+        pub arrival_ns: u64,
+        /// First `ObstacleVelocity` carrying it (its `t_ns`).
+        pub avoidance_ns: u64,
+        /// First `TrajectorySetpoint` carrying it (its `t_ns`).
+        pub setpoint_ns: u64,
+        /// The command's publication (`AttitudeCommand::t_ns`).
+        pub command_ns: u64,
+        /// End point: `written_ns`, or `command_ns` without a serial port.
+        pub end_ns: u64,
+    }
+
+    pub struct E2e {
+        /// No serial port: the command's publication is the end point.
+        direct: bool,
+        arrival: FirstSeen,
+        avoidance: FirstSeen,
+        setpoint: FirstSeen,
+        last_cmd_seq: u64,
+        newest_cmd_scan: u64,
+        /// A scan whose first command was not written yet.
+        pending: u64,
+        pending_late: bool,
+        records: Vec<Record>,
+        /// Scans whose first command may have been lost (a gap in the
+        /// command's `seq`: the subscriber buffer overflowed).
+        hidden: u64,
+        /// Scans whose first command was not written but a later one was.
+        late_written: u64,
+        /// Scans no command of which was written before a newer scan's.
+        never_written: u64,
+        /// Records beyond the preallocated capacity.
+        dropped: u64,
+        /// Commands seen.
+        commands: u64,
+    }
+
+    impl E2e {
+        pub fn new(capacity: usize, direct: bool) -> Self {
+            Self {
+                direct,
+                arrival: FirstSeen::new(),
+                avoidance: FirstSeen::new(),
+                setpoint: FirstSeen::new(),
+                last_cmd_seq: 0,
+                newest_cmd_scan: 0,
+                pending: 0,
+                pending_late: false,
+                records: Vec::with_capacity(capacity),
+                hidden: 0,
+                late_written: 0,
+                never_written: 0,
+                dropped: 0,
+                commands: 0,
+            }
+        }
+
+        #[cfg(test)]
+        pub fn records(&self) -> &[Record] {
+            &self.records
+        }
+
+        #[inline]
+        pub fn scan_arrived(&mut self, scan_t_ns: u64, rx_ns: u64) {
+            self.arrival.see(scan_t_ns, rx_ns);
+        }
+
+        #[inline]
+        pub fn obstacle(&mut self, o: &ObstacleVelocity) {
+            self.avoidance.see(o.scan_t_ns, o.t_ns);
+        }
+
+        #[inline]
+        pub fn setpoint(&mut self, s: &TrajectorySetpoint) {
+            self.setpoint.see(s.scan_t_ns, s.t_ns);
+        }
+
+        /// One command, in arrival order. `record`: keep the result (the
+        /// scenario clock runs); otherwise only follow the stream.
+        pub fn command(&mut self, c: &AttitudeCommand, record: bool) {
+            self.commands += 1;
+            let gap = self.last_cmd_seq != 0 && c.seq != self.last_cmd_seq + 1;
+            self.last_cmd_seq = c.seq;
+            let scan = c.scan_t_ns;
+            if scan == 0 {
+                return;
+            }
+            if scan > self.newest_cmd_scan {
+                // the first command reflecting a new scan
+                self.newest_cmd_scan = scan;
+                if self.pending != 0 && record {
+                    self.never_written += 1;
+                }
+                self.pending = 0;
+                if gap {
+                    // the first one may have been in the gap: no honest record
+                    if record {
+                        self.hidden += 1;
+                    }
+                    return;
+                }
+                self.pending = scan;
+                self.pending_late = false;
+            }
+            if self.pending != scan {
+                return;
+            }
+            let end_ns = if c.written_ns != 0 {
+                c.written_ns
+            } else if self.direct {
+                c.t_ns
+            } else {
+                // not written (port full, link lost): the first written
+                // command reflecting this scan closes it
+                self.pending_late = true;
+                return;
+            };
+            self.pending = 0;
+            if !record {
+                return;
+            }
+            if self.pending_late {
+                self.late_written += 1;
+            }
+            let avoidance_ns = self.avoidance.get(scan);
+            // seen at the world's 1 kHz poll, so possibly after avoidance
+            // used it: capped by that use (causality)
+            let mut arrival_ns = self.arrival.get(scan);
+            if avoidance_ns != 0 && arrival_ns > avoidance_ns {
+                arrival_ns = avoidance_ns;
+            }
+            let r = Record {
+                scan_t_ns: scan,
+                arrival_ns,
+                avoidance_ns,
+                setpoint_ns: self.setpoint.get(scan),
+                command_ns: c.t_ns,
+                end_ns,
+            };
+            if self.records.len() < self.records.capacity() {
+                self.records.push(r);
+            } else {
+                self.dropped += 1;
+            }
+        }
+
+        /// The flight's figures (after the loop: allocates).
+        pub fn report(&self) -> serde_json::Value {
+            let hop = |f: fn(&Record) -> (u64, u64)| {
+                stats(
+                    self.records
+                        .iter()
+                        .map(f)
+                        .filter(|(a, b)| *a != 0 && *b != 0)
+                        .map(|(a, b)| b as i64 - a as i64)
+                        .collect(),
+                )
+            };
+            let total = hop(|r| (r.scan_t_ns, r.end_ns));
+            let target = target_ns();
+            let p99 = total["p99_ns"].as_i64();
+            serde_json::json!({
+                "what": "laser scan host acquisition stamp (LaserScan.t_ns) -> the first SET_ATTITUDE_TARGET reflecting it written to the serial port",
+                "end_point": if self.direct {
+                    "AttitudeCommand publication (direct iceoryx2 hand-over: no serial port)"
+                } else {
+                    "serial write (AttitudeCommand.written_ns)"
+                },
+                "target_ns": target,
+                "target": "p99 <= one controller period + 1 ms",
+                "pass": p99.map(|p| p <= target as i64),
+                "count": total["count"],
+                "p50_ns": total["p50_ns"],
+                "p99_ns": total["p99_ns"],
+                "max_ns": total["max_ns"],
+                "min_ns": total["min_ns"],
+                "mean_ns": total["mean_ns"],
+                "hops": {
+                    "acquisition_to_avoidance": hop(|r| (r.scan_t_ns, r.avoidance_ns)),
+                    "acquisition_to_arrival": hop(|r| (r.scan_t_ns, r.arrival_ns)),
+                    "arrival_to_avoidance": hop(|r| (r.arrival_ns, r.avoidance_ns)),
+                    "avoidance_to_setpoint": hop(|r| (r.avoidance_ns, r.setpoint_ns)),
+                    "setpoint_to_end": hop(|r| (r.setpoint_ns, r.end_ns)),
+                    "arrival_to_end": hop(|r| (r.arrival_ns, r.end_ns)),
+                },
+                "hops_note": "arrival = when the world process saw the LaserScan on iceoryx2 (its 1 kHz poll: up to ~1 ms after the driver published it; capped by the first avoidance output using it); avoidance/setpoint = t_ns of the first ObstacleVelocity/TrajectorySetpoint carrying the scan's stamp; end = written_ns (the serial write; the command is published right after it, at command_ns)",
+                "commands_seen": self.commands,
+                "skipped": {
+                    "hidden_by_seq_gap": self.hidden,
+                    "never_written": self.never_written,
+                    "records_dropped": self.dropped,
+                },
+                "late_written": self.late_written,
+                "records_columns": ["scan_t_ns", "arrival_ns", "avoidance_ns", "setpoint_ns", "command_ns", "end_ns"],
+                "records": self.records.iter().map(|r| [r.scan_t_ns, r.arrival_ns, r.avoidance_ns, r.setpoint_ns, r.command_ns, r.end_ns]).collect::<Vec<_>>(),
+            })
+        }
+    }
+
+    /// count, min, mean, p50, p99 (nearest rank), max of `v` \[ns\].
+    pub fn stats(mut v: Vec<i64>) -> serde_json::Value {
+        if v.is_empty() {
+            return serde_json::json!({"count": 0, "min_ns": null, "mean_ns": null, "p50_ns": null, "p99_ns": null, "max_ns": null});
+        }
+        v.sort_unstable();
+        let n = v.len();
+        let rank = |p: f64| v[((p * n as f64).ceil() as usize).clamp(1, n) - 1];
+        let mean = v.iter().map(|x| *x as f64).sum::<f64>() / n as f64;
+        serde_json::json!({
+            "count": n,
+            "min_ns": v[0],
+            "mean_ns": mean.round() as i64,
+            "p50_ns": rank(0.50),
+            "p99_ns": rank(0.99),
+            "max_ns": v[n - 1],
+        })
+    }
+
+    /// One line for the log and the printed summary.
+    pub fn summary_line(r: &serde_json::Value) -> String {
+        let ms = |k: &str| {
+            r[k].as_i64()
+                .map(|v| format!("{:.2}", v as f64 * 1e-6))
+                .unwrap_or_else(|| "-".into())
+        };
+        format!(
+            "scan -> SET_ATTITUDE_TARGET ({}): n {} p50 {} ms p99 {} ms max {} ms (target p99 <= {:.1} ms: {})",
+            if r["end_point"].as_str().unwrap_or("").starts_with("serial") {
+                "serial write"
+            } else {
+                "publication, no serial"
+            },
+            r["count"],
+            ms("p50_ns"),
+            ms("p99_ns"),
+            ms("max_ns"),
+            r["target_ns"].as_u64().unwrap_or(0) as f64 * 1e-6,
+            match r["pass"].as_bool() {
+                Some(true) => "met",
+                Some(false) => "MISSED",
+                None => "no data",
+            }
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::e2e::*;
+    use ipc_types::{AttitudeCommand, ObstacleVelocity, TrajectorySetpoint};
+
+    fn cmd(seq: u64, scan: u64, t: u64, written: u64) -> AttitudeCommand {
+        AttitudeCommand {
+            seq,
+            t_ns: t,
+            scan_t_ns: scan,
+            written_ns: written,
+            ..AttitudeCommand::zeroed()
+        }
+    }
+
+    #[test]
+    fn the_first_written_command_with_a_new_scan_closes_it_with_every_hop() {
+        let mut e = E2e::new(8, false);
+        let ms = 1_000_000u64;
+        let s1 = 100 * ms;
+        e.scan_arrived(s1, s1 + 20 * ms);
+        e.obstacle(&ObstacleVelocity {
+            t_ns: s1 + 24 * ms,
+            scan_t_ns: s1,
+            ..Default::default()
+        });
+        // a later avoidance output of the same scan is not its first
+        e.obstacle(&ObstacleVelocity {
+            t_ns: s1 + 34 * ms,
+            scan_t_ns: s1,
+            ..Default::default()
+        });
+        e.setpoint(&TrajectorySetpoint {
+            t_ns: s1 + 26 * ms,
+            scan_t_ns: s1,
+            ..Default::default()
+        });
+        e.command(&cmd(1, 0, s1, 0), true); // before any scan
+        e.command(&cmd(2, s1, s1 + 28 * ms, s1 + 28 * ms - 10_000), true);
+        e.command(&cmd(3, s1, s1 + 33 * ms, s1 + 33 * ms), true); // not first
+        assert_eq!(
+            e.records(),
+            &[Record {
+                scan_t_ns: s1,
+                arrival_ns: s1 + 20 * ms,
+                avoidance_ns: s1 + 24 * ms,
+                setpoint_ns: s1 + 26 * ms,
+                command_ns: s1 + 28 * ms,
+                end_ns: s1 + 28 * ms - 10_000,
+            }]
+        );
+        // not written first: the next written one closes it (counted late)
+        let s2 = s1 + 25 * ms;
+        e.command(&cmd(4, s2, s2 + 30 * ms, 0), true);
+        e.command(&cmd(5, s2, s2 + 35 * ms, s2 + 35 * ms), true);
+        assert_eq!(e.records()[1].end_ns, s2 + 35 * ms);
+        // a gap in seq before a new scan: its first command may be lost
+        let s3 = s2 + 25 * ms;
+        e.command(&cmd(8, s3, s3 + 30 * ms, s3 + 30 * ms), true);
+        assert_eq!(e.records().len(), 2);
+        // an older stamp again (a held setpoint) is not a new scan
+        e.command(&cmd(9, s2, s3 + 35 * ms, s3 + 35 * ms), true);
+        assert_eq!(e.records().len(), 2);
+        let r = e.report();
+        assert_eq!(r["count"], 2);
+        assert_eq!(r["late_written"], 1);
+        assert_eq!(r["skipped"]["hidden_by_seq_gap"], 1);
+        assert_eq!(r["max_ns"], 35 * ms as i64);
+        assert_eq!(r["hops"]["arrival_to_avoidance"]["count"], 1);
+        assert_eq!(r["hops"]["arrival_to_avoidance"]["p50_ns"], 4 * ms as i64);
+        assert_eq!(r["pass"], false);
+        assert!(summary_line(&r).contains("MISSED"), "{}", summary_line(&r));
+    }
+
+    #[test]
+    fn without_a_serial_port_the_publication_is_the_end_point() {
+        let mut e = E2e::new(1, true);
+        e.command(&cmd(1, 10, 15, 0), true);
+        assert_eq!(e.records()[0].end_ns, 15);
+        // full: counted, not kept (no allocation in the loop)
+        e.command(&cmd(2, 20, 25, 0), true);
+        assert_eq!(e.records().len(), 1);
+        assert_eq!(e.report()["skipped"]["records_dropped"], 1);
+        // outside the scenario clock: followed, not recorded
+        let mut e = E2e::new(4, true);
+        e.command(&cmd(1, 10, 15, 0), false);
+        e.command(&cmd(2, 10, 20, 0), true);
+        assert!(e.records().is_empty());
+    }
+
+    #[test]
+    fn percentiles_are_nearest_rank() {
+        let s = stats((1..=100).collect());
+        assert_eq!(
+            (s["p50_ns"].as_i64(), s["p99_ns"].as_i64()),
+            (Some(50), Some(99))
+        );
+        assert_eq!(s["max_ns"], 100);
+        assert_eq!(stats(vec![])["count"], 0);
+    }
 }

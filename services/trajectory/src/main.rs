@@ -6,7 +6,8 @@
 //! its age limit and for plausibility; steps
 //! [`trajectory::TrajectoryGenerator::step`] (eq. (4)(5)(6)) and publishes
 //! the `TrajectorySetpoint` (x_d, ẋ_d, ẍ_d, yaw and the filter state needed
-//! for a restart).
+//! for a restart), stamped with the `scan_t_ns` of the avoidance output whose
+//! v_ob it used (docs/latency.md).
 //!
 //! Safe hover (x_d frozen at the vehicle's position, zero velocity, v̂_ob still
 //! acting; DESIGN.md failure table) when the supervisor says `SafeHover` or
@@ -91,6 +92,8 @@ pub struct TrajectoryShell {
     degraded_since_ns: Option<u64>,
     /// The last v_ob from a fresh avoidance output with a good laser.
     last_good_v_ob: [f64; 3],
+    /// The `scan_t_ns` of that output.
+    last_good_scan_t_ns: u64,
     sp: TrajectorySetpoint,
 }
 
@@ -117,6 +120,7 @@ impl TrajectoryShell {
             restored: false,
             degraded_since_ns: None,
             last_good_v_ob: [0.0; 3],
+            last_good_scan_t_ns: 0,
             sp: TrajectorySetpoint::zeroed(),
         };
         // hot restart: the topic's history, from a publisher that is alive
@@ -253,14 +257,16 @@ impl ServiceShell for TrajectoryShell {
         // fault's hold the last good one (it points away from the
         // obstacles: dropping it would let x_d drift toward a wall while x̂_r
         // brakes); in safe hover without a usable laser, none
-        let v_ob_now = avoid.filter(|o| o.laser_ok != 0).map(|o| o.v_ob_mps);
-        if let Some(v) = v_ob_now {
-            self.last_good_v_ob = v;
+        let v_ob_now = avoid.filter(|o| o.laser_ok != 0);
+        if let Some(o) = v_ob_now {
+            self.last_good_v_ob = o.v_ob_mps;
+            self.last_good_scan_t_ns = o.scan_t_ns;
         }
-        let v_ob = match v_ob_now {
-            Some(v) => v,
-            None if !safe_hover => self.last_good_v_ob,
-            None => [0.0; 3],
+        // provenance: the scan behind the v_ob used (0: none)
+        let (v_ob, scan_t_ns) = match v_ob_now {
+            Some(o) => (o.v_ob_mps, o.scan_t_ns),
+            None if !safe_hover => (self.last_good_v_ob, self.last_good_scan_t_ns),
+            None => ([0.0; 3], 0),
         };
         let held = gen.output();
         let v_max = self.params.v_max_mps;
@@ -288,6 +294,7 @@ impl ServiceShell for TrajectoryShell {
             faults |= fault::INPUT_IMPLAUSIBLE;
         }
         self.sp = TrajectorySetpoint {
+            scan_t_ns,
             x_d_m: o.x_d,
             v_d_mps: o.v_d,
             a_d_mps2: o.a_d,
@@ -388,8 +395,12 @@ mod tests {
             self.joy.publish_stamped(&mut j).expect("pub");
         }
         fn avoidance(&mut self, t: u64, laser_ok: u8, v_ob: [f64; 3]) {
+            self.avoidance_of_scan(t, laser_ok, v_ob, 0);
+        }
+        fn avoidance_of_scan(&mut self, t: u64, laser_ok: u8, v_ob: [f64; 3], scan_t_ns: u64) {
             let mut o = ObstacleVelocity {
                 t_ns: t,
+                scan_t_ns,
                 v_ob_mps: v_ob,
                 d_min_m: f64::INFINITY,
                 yaw_target_rad: f64::NAN,
@@ -750,6 +761,48 @@ mod tests {
             last_old.x_d_m
         );
         assert!(sh.out.seq() > 40, "numbering continues: {}", sh.out.seq());
+    }
+
+    #[test]
+    fn the_setpoint_carries_the_scan_stamp_of_the_v_ob_it_used() {
+        let (_g, mut sh, mut w, _n) = setup("provenance");
+        let t = fly_north(&mut sh, &mut w, now_ns(), 10);
+        assert_eq!(w.last_or(sh.last_setpoint()).scan_t_ns, 0, "no scan yet");
+        let x_r = [X0[0] + 1.0, X0[1], X0[2]];
+        let step = |w: &mut World, sh: &mut TrajectoryShell, t, ok, scan| {
+            w.vehicle(t, X0);
+            w.joystick(t, x_r);
+            w.supervisor(t, Mode::Normal);
+            w.avoidance_of_scan(t, ok, [-0.2, 0.0, 0.0], scan);
+            sh.cycle(t);
+            w.last()
+        };
+        let scan1 = t - 30_000_000;
+        let t = t + P_NS;
+        assert_eq!(step(&mut w, &mut sh, t, 1, scan1).scan_t_ns, scan1);
+        let scan2 = scan1 + 25_000_000;
+        let t = t + P_NS;
+        let s = step(&mut w, &mut sh, t, 1, scan2);
+        assert_eq!((s.scan_t_ns, sh.last_setpoint().scan_t_ns), (scan2, scan2));
+        // laser_ok = 0: the hold keeps the last good v_ob, and says whose
+        let t = t + P_NS;
+        let s = step(&mut w, &mut sh, t, 0, 0);
+        assert_eq!((s.mode, s.scan_t_ns), (Mode::Normal as u8, scan2));
+        // avoidance silent (its last output older than the limit): still
+        // the held one
+        let mut t = t + AVOIDANCE_MAX_AGE_NS + P_NS;
+        w.vehicle(t, X0);
+        w.joystick(t, x_r);
+        w.supervisor(t, Mode::Normal);
+        assert_ne!(sh.cycle(t).fault_bits & fault::AVOIDANCE_STALE, 0);
+        let mut s = w.last();
+        assert_eq!((s.mode, s.scan_t_ns), (Mode::Normal as u8, scan2));
+        // the fault lasts: safe hover with no usable laser uses no v_ob
+        for _ in 0..60 {
+            t += P_NS;
+            s = step(&mut w, &mut sh, t, 0, 0);
+        }
+        assert_eq!((s.mode, s.scan_t_ns), (Mode::SafeHover as u8, 0));
     }
 
     #[test]
