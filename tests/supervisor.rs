@@ -506,8 +506,89 @@ fn sixty_second_nominal_flight_has_no_false_alarm() {
         hovers.len(),
         r.collision()
     );
-    assert!(hovers.is_empty(), "safe hover in a nominal flight:\n{}", r.stderr);
+    assert!(
+        hovers.is_empty(),
+        "safe hover in a nominal flight:\n{}",
+        r.stderr
+    );
     assert_eq!(restarts, 0, "restarts in a nominal flight:\n{}", r.stderr);
     assert_eq!(ev["safe_hover_events"], 0);
     assert!(!r.collision());
+}
+
+/// The supervisor's pid: the front's child running `haptop supervise`.
+fn supervisor_pid(front: u32) -> Option<u32> {
+    std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
+        let pid: u32 = e.file_name().to_str()?.parse().ok()?;
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+        let ppid: u32 = stat
+            .get(stat.rfind(')')? + 2..)?
+            .split_whitespace()
+            .nth(1)?
+            .parse()
+            .ok()?;
+        let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
+        (ppid == front && cmd.split(|b| *b == 0).any(|a| a == b"supervise")).then_some(pid)
+    })
+}
+
+/// (b') The supervisor itself SIGKILLed mid-approach: the front (a child
+/// subreaper) restarts it with `--adopt`; it takes over the running
+/// services without restarting any, stays in the flight's mode, and every
+/// check of the scenario passes.
+#[test]
+#[ignore = "real-time flight: needs a host that does not freeze its cores for 100+ ms (this shared VM does); run with cargo nextest run --workspace --release --run-ignored all"]
+fn killed_supervisor_is_replaced_and_adopts_the_running_world() {
+    let _one = flight_lock();
+    let _machine = file_flight_lock();
+    let f = Flight::new("sv-self");
+    let child = f.start("wall", &[]);
+    let before = f.wait_for_pids(Duration::from_secs(120));
+    let t0 = Instant::now();
+    at(t0, 3.0);
+    let sup = supervisor_pid(child.id()).expect("no supervisor process");
+    let kill_ns = mono_ns();
+    signal(sup, libc::SIGKILL);
+    let r = finish(&f, child);
+    let front = f.json("front_events.json");
+    let ev = front.as_array().expect("front events");
+    let died = ev
+        .iter()
+        .find(|e| e["kind"] == "supervisor-died")
+        .expect("death not seen");
+    let restarted = ev
+        .iter()
+        .find(|e| e["kind"] == "supervisor-restarted")
+        .expect("not restarted");
+    assert_ne!(restarted["pid"].as_u64(), Some(sup as u64));
+    let adopted = r
+        .events
+        .iter()
+        .find(|e| e["kind"] == "adopted")
+        .unwrap_or_else(|| panic!("no adoption:\n{}", r.stderr));
+    let det_ms = died["t_ns"].as_u64().unwrap().saturating_sub(kill_ns) as f64 * 1e-6;
+    let rec_ms = adopted["t_ns"].as_u64().unwrap().saturating_sub(kill_ns) as f64 * 1e-6;
+    eprintln!(
+        "SIGKILL supervisor: death seen {det_ms:.1} ms, new supervisor publishing (adopted, mode {}) {rec_ms:.1} ms after the kill; {}; max |x - x_d| over the flight {:.3} m",
+        adopted["mode"], adopted["detail"], r.summary["max_tracking_error_m"]
+    );
+    assert_eq!(adopted["mode"], "normal");
+    assert!(rec_ms < 300.0, "{rec_ms} ms");
+    // nothing restarted: the same processes fly on
+    let after = f.wait_for_pids(Duration::from_secs(1));
+    assert_eq!(before, after, "services changed");
+    assert!(
+        !r.events
+            .iter()
+            .any(|e| e["kind"] == "restarted" || (e["kind"] == "mode" && e["mode"] == "safe-hover")),
+        "the takeover disturbed the flight:\n{}",
+        r.stderr
+    );
+    assert!(r.summary["max_tracking_error_m"].as_f64().unwrap() < 0.10);
+    assert!(
+        r.summary["pass"] == true,
+        "checks failed:\n{:#}\n{}",
+        r.summary["checks"],
+        r.stderr
+    );
 }

@@ -271,6 +271,32 @@ impl Failsafe {
         }
     }
 
+    /// A supervisor restarted in flight takes over a running world: every
+    /// managed process is taken as up (one that is in fact gone shows as an
+    /// exit at the first check and is restarted), every stream as fresh at
+    /// `now_ns` (a stale one is caught after its own age limit), and the
+    /// mode is the one the flight is in (read from the trajectory's
+    /// setpoint), so that taking over never by itself changes the mode.
+    pub fn adopt(now_ns: u64, limits: Limits, managed: [bool; N], mode: Mode) -> Self {
+        let mut f = Self::new(now_ns, limits, managed);
+        for (i, p) in f.procs.iter_mut().enumerate() {
+            if managed[i] {
+                p.state = ProcState::Up;
+            }
+        }
+        f.mode = match mode {
+            Mode::Normal => Mode::Normal,
+            _ => Mode::SafeHover,
+        };
+        f.last_valid_joy_v = Some(now_ns);
+        f.last_valid_joy_real = now_ns;
+        f.stream_since_v = Some(now_ns.saturating_sub(limits.resume_fresh_ns));
+        f.last_device_ok = true;
+        f.laser_v = Some(now_ns);
+        f.vehicle_v = Some(now_ns);
+        f
+    }
+
     pub fn mode(&self) -> Mode {
         self.mode
     }
@@ -1038,5 +1064,46 @@ mod tests {
         f.run(1000);
         assert_eq!(f.fs.mode(), Mode::Normal);
         assert_eq!(f.restarts[HAPTIC], 2);
+    }
+
+    #[test]
+    fn adopting_a_flying_world_keeps_normal_and_still_catches_faults() {
+        // the operator is mid-push (handle outside the sphere): a fresh
+        // start would stay in Startup, an adoption stays in Normal
+        let mut f = Fake::new();
+        f.in_sphere = false;
+        f.fs = Failsafe::adopt(T0, Limits::default(), managed(), Mode::Normal);
+        let v = f.run(1000);
+        assert_eq!(v.mode, Mode::Normal);
+        assert!(f.mode_events().is_empty(), "{:?}", f.mode_events());
+        assert_eq!(f.restarts, [0; N]);
+        // faults are still caught: the joystick link dies → safe hover
+        f.joy_on = false;
+        let v = f.run(100);
+        assert_eq!(v.mode, Mode::SafeHover);
+    }
+
+    #[test]
+    fn adopting_in_safe_hover_needs_the_recentred_handle_to_leave() {
+        let mut f = Fake::new();
+        f.in_sphere = false;
+        f.fs = Failsafe::adopt(T0, Limits::default(), managed(), Mode::SafeHover);
+        assert_eq!(f.run(1000).mode, Mode::SafeHover);
+        f.in_sphere = true;
+        assert_eq!(f.run(200).mode, Mode::Normal);
+    }
+
+    #[test]
+    fn adopting_restarts_what_is_gone_and_catches_what_is_silent() {
+        let mut f = Fake::new();
+        f.running[AVOID] = false; // died with the old supervisor
+        f.producing[TRAJ] = false; // hung
+        f.fs = Failsafe::adopt(T0, Limits::default(), managed(), Mode::Normal);
+        f.run(40);
+        assert_eq!(
+            f.restarts[AVOID], 1,
+            "the gone process is restarted at once"
+        );
+        assert!(f.kills[TRAJ] >= 1, "the silent one is killed as hung");
     }
 }

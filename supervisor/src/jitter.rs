@@ -562,6 +562,7 @@ pub fn run(a: JitterArgs) -> Result<ExitCode> {
         vehicle_domain: domain.clone(),
         ground_domain: domain,
         quiet: true,
+        adopt: false,
     });
     stop_load(load);
     let code = r?;

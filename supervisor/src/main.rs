@@ -7,6 +7,7 @@ mod devices;
 mod emulate;
 mod jitter;
 mod launch;
+mod recording;
 mod reference;
 mod spawn;
 
@@ -70,6 +71,14 @@ enum Cmd {
     Jitter(jitter::JitterArgs),
     /// Benchmarks: compute per step, IPC latency.
     Bench(bench::BenchArgs),
+    /// Record every topic of an iceoryx2 domain to MCAP until SIGTERM/SIGINT.
+    Record(recording::RecordArgs),
+    /// Redraw the flight figures (plot.svg, timeseries.csv, summary.json)
+    /// from a recording.
+    Plot(recording::PlotArgs),
+    /// Feed a recording through a service and compare with its recorded
+    /// output (exit 1 beyond the tolerance).
+    Replay(recording::ReplayArgs),
     /// Run the supervisor (started by `haptop sim`; in spawn mode it starts
     /// and monitors every service).
     #[command(hide = true)]
@@ -86,6 +95,9 @@ enum Cmd {
         ground_domain: String,
         #[arg(long)]
         quiet: bool,
+        /// Take over the running services of a supervisor that died.
+        #[arg(long)]
+        adopt: bool,
     },
 }
 
@@ -137,6 +149,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Config(a) => config_cmd::run(a),
         Cmd::Jitter(a) => jitter::run(a),
         Cmd::Bench(a) => bench::run(a),
+        Cmd::Record(a) => Ok(recording::record(a)),
+        Cmd::Plot(a) => recording::plot(a),
+        Cmd::Replay(a) => Ok(recording::replay(a)),
         Cmd::Supervise {
             scenario,
             out,
@@ -144,6 +159,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             vehicle_domain,
             ground_domain,
             quiet,
+            adopt,
         } => {
             let code = spawn::run(&spawn::SpawnArgs {
                 scenario,
@@ -152,6 +168,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 vehicle_domain,
                 ground_domain,
                 quiet,
+                adopt,
             })?;
             Ok(ExitCode::from(code.clamp(0, 255) as u8))
         }
@@ -179,6 +196,8 @@ fn sim_multi_process(
         "timeseries.csv",
         "plot.svg",
         "pids.json",
+        "latency.json",
+        "front_events.json",
     ] {
         let _ = std::fs::remove_file(out.join(f));
     }
@@ -207,18 +226,7 @@ fn sim_multi_process(
         cmd.arg("--quiet");
     }
     launch::interrupt::install();
-    let mut sup = cmd.spawn().context("starting the supervisor")?;
-    let mut forwarded = false;
-    let status = loop {
-        if let Some(st) = sup.try_wait()? {
-            break st;
-        }
-        if launch::interrupt::requested() && !forwarded {
-            launch::signal(sup.id(), libc::SIGTERM);
-            forwarded = true;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    };
+    let (status, forwarded) = launch::supervise_supervisor(&mut cmd, out, quiet)?;
     reap_leftovers(out);
     if forwarded {
         eprintln!("haptop: flight interrupted; every process stopped");
@@ -233,6 +241,24 @@ fn sim_multi_process(
     })?;
     let summary: serde_json::Value = serde_json::from_str(&text)?;
     print_summary_json(&summary);
+    if let Some(l) = std::fs::read_to_string(out.join("latency.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+    {
+        let ms = |k: &str| {
+            l[k].as_f64()
+                .map(|v| format!("{:.2}", v * 1e-6))
+                .unwrap_or_else(|| "-".into())
+        };
+        println!(
+            "  scan -> SET_ATTITUDE_TARGET: n {} p50 {} p99 {} max {} ms (target p99 <= {:.1} ms)",
+            l["count"],
+            ms("p50_ns"),
+            ms("p99_ns"),
+            ms("max_ns"),
+            l["target_ns"].as_f64().unwrap_or(0.0) * 1e-6
+        );
+    }
     if let Ok(h) = std::fs::read_to_string(out.join("health.json")) {
         if let Ok(h) = serde_json::from_str::<serde_json::Value>(&h) {
             print_health(&h);

@@ -34,6 +34,10 @@ pub struct SpawnArgs {
     pub vehicle_domain: String,
     pub ground_domain: String,
     pub quiet: bool,
+    /// Take over the running services of a supervisor that died (their pids
+    /// from `out/pids.json`) instead of starting them: `haptop sim` restarts
+    /// its supervisor this way.
+    pub adopt: bool,
 }
 
 /// The flight services, in start order (the world first: it publishes the
@@ -149,7 +153,9 @@ pub fn run(a: &SpawnArgs) -> Result<i32> {
     } else {
         vec![&a.vehicle_domain, &a.ground_domain]
     };
-    claim_domains(&domains)?;
+    if !a.adopt {
+        claim_domains(&domains)?;
+    }
     std::fs::create_dir_all(a.out.join("logs"))
         .with_context(|| format!("creating {}", a.out.display()))?;
     launch::interrupt::install();
@@ -351,12 +357,54 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
     let mut ctrl_sub = Sub::<AttitudeCommand>::new(&vnode).map_err(e)?;
 
     let t0 = now_ns();
+    // Adopting: the flight's mode is what the trajectory obeys now (its
+    // setpoints carry it; they come every 5 ms). Nothing heard → safe hover.
+    let adopt_mode = if a.adopt {
+        let end = Instant::now() + Duration::from_millis(50);
+        let mut mode = None;
+        while mode.is_none() && Instant::now() < end {
+            let _ = traj_sub.poll_each(|sp| mode = Some(Mode::from_u8(sp.mode)));
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        Some(mode.unwrap_or(Mode::SafeHover))
+    } else {
+        None
+    };
     let mut state = SupervisorState {
-        mode: Mode::Startup as u8,
+        mode: adopt_mode.unwrap_or(Mode::Startup) as u8,
         mode_since_ns: t0,
         ..SupervisorState::zeroed()
     };
     let _ = state_pub.publish(&mut state);
+    let adopted_ns = now_ns();
+    let previous_pids: BTreeMap<String, u32> = if a.adopt {
+        std::fs::read_to_string(a.out.join("pids.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or_default()
+    } else {
+        BTreeMap::new()
+    };
+    // Adopt the live process of a service, else start it.
+    let mut adoption: Vec<String> = Vec::new();
+    let mut obtain = |name: &str, args: &[String], log: Option<&Path>| -> Result<Proc> {
+        if a.adopt {
+            if let Some(p) = previous_pids
+                .get(name)
+                .and_then(|pid| Proc::adopt(name, *pid))
+            {
+                adoption.push(format!("{name} pid {} adopted", p.pid()));
+                return Ok(p);
+            }
+            if name == "sim" {
+                bail!("the world process is gone: the flight is over");
+            }
+            let p = launch::spawn(&a.bin_dir, name, args, log)?;
+            adoption.push(format!("{name} was gone: started as pid {}", p.pid()));
+            return Ok(p);
+        }
+        launch::spawn(&a.bin_dir, name, args, log)
+    };
 
     let logs = a.out.join("logs");
     let world_args = {
@@ -378,10 +426,10 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
     };
     let started = Instant::now();
     let mut slots: Vec<Slot> = Vec::new();
-    let spawn_all = |slots: &mut Vec<Slot>| -> Result<()> {
+    let mut spawn_all = |slots: &mut Vec<Slot>| -> Result<()> {
         slots.push(Slot {
             idx: svc::SIM as usize,
-            proc: launch::spawn(&a.bin_dir, "sim", &world_args, None)?,
+            proc: obtain("sim", &world_args, None)?,
             args: world_args.clone(),
             log: None,
             domain: a.vehicle_domain.clone(),
@@ -404,7 +452,7 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
             let log = logs.join(format!("{name}.log"));
             slots.push(Slot {
                 idx: idx as usize,
-                proc: launch::spawn(&a.bin_dir, name, &args, Some(&log))?,
+                proc: obtain(name, &args, Some(&log))?,
                 args,
                 log: Some(log),
                 domain: match spec.side {
@@ -471,7 +519,10 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
         laser_expected: true,
         ..failsafe::Limits::default()
     };
-    let mut fs = failsafe::Failsafe::new(t0, limits, managed);
+    let mut fs = match adopt_mode {
+        Some(m) => failsafe::Failsafe::adopt(t0, limits, managed, m),
+        None => failsafe::Failsafe::new(t0, limits, managed),
+    };
 
     // The machine's reference, in the same run, for the flight's length.
     let duration_s = sim::scenario::Scenario::load(&a.scenario)
@@ -483,6 +534,18 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
     let mut exits: BTreeMap<String, String> = BTreeMap::new();
     let mut events: Vec<failsafe::Event> = Vec::with_capacity(64);
     let mut records: Vec<EventRecord> = Vec::new();
+    if let Some(m) = adopt_mode {
+        let r = EventRecord {
+            t_ns: adopted_ns,
+            kind: "adopted".into(),
+            mode: m.as_str().into(),
+            duration_ns: adopted_ns.saturating_sub(t0),
+            detail: adoption.join("; "),
+            ..Default::default()
+        };
+        log_event(&r);
+        records.push(r);
+    }
     let mut trace: Vec<TraceRow> = Vec::with_capacity(((duration_s + 10.0) * 500.0) as usize);
     let mut last_output: [Option<u64>; failsafe::N] = [None; failsafe::N];
     let mut last_vehicle: Option<VehicleState> = None;
@@ -586,7 +649,16 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
                     exits.insert(name.to_string(), st.to_string());
                     s.last_fault = format!("exit: {st}");
                     if s.idx == svc::SIM as usize {
-                        world_code = Some(st.code().unwrap_or(2));
+                        world_code = Some(if s.proc.is_adopted() {
+                            // its status went to its parent: judge by its summary
+                            let pass = std::fs::read_to_string(a.out.join("summary.json"))
+                                .ok()
+                                .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+                                .is_some_and(|v| v["pass"] == true);
+                            i32::from(!pass)
+                        } else {
+                            st.code().unwrap_or(2)
+                        });
                     } else if world_code.is_none() {
                         eprintln!(
                             "haptop: service {name} (pid {}) exited ({st}); see {}",
@@ -703,7 +775,7 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
                 };
                 if exited.is_none() {
                     launch::signal(pid, libc::SIGKILL);
-                    let _ = succ.child.wait();
+                    let _ = succ.wait();
                 }
                 // the running instance stays; its own faults are handled as usual
             }
@@ -861,7 +933,8 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
                 .unwrap_or_else(|| "unknown".into())
         });
     }
-    let reference = reference::finish(&mut cyclic, interrupted);
+    // an adopted flight's reference started late: stop it with the flight
+    let reference = reference::finish(&mut cyclic, interrupted || a.adopt);
     write_health(&a.out, &last, &pids, &exits, &cpu, wall_s, reference)?;
     write_events(
         &a.out,
