@@ -15,6 +15,8 @@
 //! Everything is pure: no I/O, no clock, no allocation in the per-scan and
 //! per-step functions.
 
+pub mod cycle;
+
 use haptop_core::{finite3, wrap_pi, UnitQuaternion};
 use nalgebra::Quaternion;
 

@@ -28,23 +28,17 @@
 //! - joystick setpoint or x̂_r unavailable: no blind-spot demand (no hold,
 //!   no yaw target).
 
-use avoidance::{AvoidParams, BlindMemory, BlindSpot, Features, ScanGeometry, MAX_BEAMS};
-use haptop_runtime::{checks, CycleResult, IpcNode, Pub, ServiceShell, Sub};
+use avoidance::cycle::{AvoidanceState, CycleInputs};
+pub use avoidance::cycle::{
+    JOYSTICK_MAX_AGE_NS, LASER_MAX_AGE_NS, TRAJECTORY_MAX_AGE_NS, VEHICLE_MAX_AGE_NS,
+};
+use avoidance::AvoidParams;
+use haptop_runtime::{CycleResult, IpcNode, Pub, ServiceShell, Sub};
 use ipc_types::{
-    fault, JoystickSetpoint, LaserScan, ObstacleMap, ObstacleVelocity, TrajectorySetpoint,
-    VehicleState, DEFAULT_VEHICLE_PREFIX,
+    JoystickSetpoint, LaserScan, ObstacleMap, ObstacleVelocity, TrajectorySetpoint, VehicleState,
+    DEFAULT_VEHICLE_PREFIX,
 };
 use std::process::ExitCode;
-
-/// Age limit of a laser scan \[ns\]: 3 periods of the 40 Hz scanner. The age
-/// is that of the scan's acquisition time.
-pub const LASER_MAX_AGE_NS: u64 = 75_000_000;
-/// Age limit of the vehicle state (pose for the projection) \[ns\].
-pub const VEHICLE_MAX_AGE_NS: u64 = 20_000_000;
-/// Age limit of the trajectory setpoint (x_d, x̂_r) \[ns\].
-pub const TRAJECTORY_MAX_AGE_NS: u64 = 50_000_000;
-/// Age limit of the joystick setpoint (blind-spot rule) \[ns\].
-pub const JOYSTICK_MAX_AGE_NS: u64 = 50_000_000;
 
 /// The avoidance process's ports and state: the per-cycle body of `main`.
 pub struct AvoidanceShell {
@@ -55,13 +49,7 @@ pub struct AvoidanceShell {
     vel_pub: Pub<ObstacleVelocity>,
     map_pub: Pub<ObstacleMap>,
     p: AvoidParams,
-    features: Box<Features>,
-    memory: Box<BlindMemory>,
-    blind: BlindSpot,
-    have_features: bool,
-    /// (seq, t_ns) of the last scan projected.
-    last_scan: (u64, u64),
-    scan_ok: bool,
+    state: Box<AvoidanceState>,
     map: Box<ObstacleMap>,
     vel: ObstacleVelocity,
 }
@@ -81,12 +69,7 @@ impl AvoidanceShell {
             vel_pub: Pub::new(node).map_err(e)?,
             map_pub: Pub::new(node).map_err(e)?,
             p,
-            features: Box::default(),
-            memory: Box::default(),
-            blind: BlindSpot::new(),
-            have_features: false,
-            last_scan: (0, 0),
-            scan_ok: false,
+            state: Box::default(),
             map: Box::default(),
             vel: ObstacleVelocity::zeroed(),
         })
@@ -102,48 +85,14 @@ impl AvoidanceShell {
         (self.vel_pub.sent(), self.map_pub.sent())
     }
 
-    fn drop_laser_state(&mut self) {
-        self.scan_ok = false;
-        self.have_features = false;
-        self.memory.clear();
-    }
-
-    /// Projects a new scan (§4.2) with the pose `v`; publishes the map.
-    fn process_scan(&mut self, s: &LaserScan, v: &VehicleState, faults: &mut u32) {
-        let n = s.n_ranges as usize;
-        let geom = ScanGeometry {
-            n,
-            angle_min_rad: s.angle_min_rad,
-            angle_increment_rad: s.angle_increment_rad,
-        };
-        let t_s = s.t_ns as f64 * 1e-9;
-        let yaw = haptop_core::yaw_of_wxyz(v.q_wxyz);
-        if self.have_features {
-            let prev_s = self.last_scan.1 as f64 * 1e-9;
-            self.memory
-                .update(&self.features, prev_s, t_s, v.x_m, yaw, &geom, &self.p);
-        }
-        let st = avoidance::project_scan(
-            &s.ranges_mm[..n.min(MAX_BEAMS)],
-            &geom,
-            v.x_m,
-            v.q_wxyz,
-            &self.p,
-            &mut self.features,
-        );
-        self.last_scan = (s.seq, s.t_ns);
-        if st.scan_fault {
-            *faults |= fault::INPUT_IMPLAUSIBLE;
-            self.drop_laser_state();
-            return;
-        }
-        self.scan_ok = true;
-        self.have_features = true;
+    /// Publishes the features of the scan just projected (for rendering).
+    fn publish_map(&mut self) {
+        let f = self.state.features();
         let m = &mut *self.map;
-        m.scan_t_ns = s.t_ns;
-        m.n = self.features.n as u32;
-        m.n_valid = self.features.n_valid as u32;
-        for (dst, src) in m.xy_m.iter_mut().zip(self.features.xy_m.iter()) {
+        m.scan_t_ns = self.state.last_scan_t_ns();
+        m.n = f.n as u32;
+        m.n_valid = f.n_valid as u32;
+        for (dst, src) in m.xy_m.iter_mut().zip(f.xy_m.iter()) {
             *dst = [src[0] as f32, src[1] as f32];
         }
         let _ = self.map_pub.publish(m);
@@ -158,120 +107,19 @@ impl ServiceShell for AvoidanceShell {
         let _ = self.vehicle.poll();
         let _ = self.setpoint.poll();
         let _ = self.joystick.poll();
-        let mut faults = 0u32;
-
-        let veh = match self.vehicle.fresh(now_ns, VEHICLE_MAX_AGE_NS) {
-            Some(v) if checks::vehicle_state_ok(v) => Some(*v),
-            Some(_) => {
-                faults |= fault::INPUT_IMPLAUSIBLE;
-                None
-            }
-            None => {
-                faults |= fault::VEHICLE_STALE;
-                None
-            }
+        let inputs = CycleInputs {
+            scan: self.scan.fresh(now_ns, LASER_MAX_AGE_NS),
+            vehicle: self.vehicle.fresh(now_ns, VEHICLE_MAX_AGE_NS),
+            setpoint: self.setpoint.fresh(now_ns, TRAJECTORY_MAX_AGE_NS),
+            joystick: self.joystick.fresh(now_ns, JOYSTICK_MAX_AGE_NS),
         };
-        let sp = match self.setpoint.fresh(now_ns, TRAJECTORY_MAX_AGE_NS) {
-            Some(s) if checks::trajectory_setpoint_ok(s) => Some(*s),
-            Some(_) => {
-                faults |= fault::INPUT_IMPLAUSIBLE;
-                None
-            }
-            None => {
-                faults |= fault::TRAJECTORY_STALE;
-                None
-            }
-        };
-        let joy = match self.joystick.fresh(now_ns, JOYSTICK_MAX_AGE_NS) {
-            Some(j) if checks::joystick_setpoint_ok(j) => Some(*j),
-            Some(_) => {
-                faults |= fault::INPUT_IMPLAUSIBLE;
-                None
-            }
-            None => {
-                faults |= fault::JOYSTICK_STALE;
-                None
-            }
-        };
-
-        // the laser: fresh, plausible, projected with a fresh pose
-        let mut laser_ok = false;
-        match self.scan.fresh(now_ns, LASER_MAX_AGE_NS) {
-            None => {
-                // v_ob = 0 and laser_ok = 0 below; the features and the blind
-                // memory are kept (the world is static over a late sample;
-                // the memory ages them out by itself)
-                faults |= fault::LASER_STALE;
-                self.scan_ok = false;
-            }
-            Some(s) if !checks::laser_scan_header_ok(s) => {
-                faults |= fault::INPUT_IMPLAUSIBLE;
-                self.drop_laser_state();
-            }
-            Some(s) => {
-                let s = *s;
-                if (s.seq, s.t_ns) != self.last_scan {
-                    match &veh {
-                        Some(v) => self.process_scan(&s, v, &mut faults),
-                        // no pose: cannot use this scan (yet)
-                        None => self.scan_ok = false,
-                    }
-                }
-                laser_ok = self.scan_ok && veh.is_some();
-            }
+        let out = self.state.step(&inputs, &self.p);
+        if out.projected {
+            self.publish_map();
         }
-
-        // (7)(8) around x_d (the vehicle's position until the trajectory runs)
-        let centre = sp.map(|s| s.x_d_m).or(veh.map(|v| v.x_m));
-        let (v_ob, n_inside, d_min_m) = match centre {
-            Some(x_d) if laser_ok && self.have_features => {
-                let vo = avoidance::v_ob_with_memory(&self.features, &self.memory, x_d, &self.p);
-                if vo.input_fault {
-                    faults |= fault::INPUT_IMPLAUSIBLE;
-                    ([0.0; 3], 0, f64::INFINITY)
-                } else {
-                    (vo.v_ob, vo.n_inside, vo.d_min_m)
-                }
-            }
-            _ => ([0.0; 3], 0, f64::INFINITY),
-        };
-
-        // §4.3 on the operator's own displacement x_r − x̂_r
-        let (hold, yaw_target) = match (&joy, &sp, &veh) {
-            (Some(j), Some(s), Some(v)) => {
-                let g = self.blind.step_mode(
-                    j.x_r_m,
-                    s.xr_hat_m,
-                    haptop_core::yaw_of_wxyz(v.q_wxyz),
-                    BlindSpot::fine_positioning(j.in_sphere != 0, j.xd_r_mps, &self.p),
-                    &self.p,
-                );
-                if g.input_fault {
-                    faults |= fault::INPUT_IMPLAUSIBLE;
-                }
-                (g.hold_translation, g.yaw_target_rad)
-            }
-            _ => (false, f64::NAN),
-        };
-
-        self.vel = ObstacleVelocity {
-            // provenance: the scan whose features this v_ob comes from
-            // (the last one projected), none while the laser is not ok
-            scan_t_ns: if laser_ok && self.have_features {
-                self.last_scan.1
-            } else {
-                0
-            },
-            v_ob_mps: v_ob,
-            d_min_m,
-            yaw_target_rad: yaw_target,
-            n_inside,
-            hold_translation: hold as u8,
-            laser_ok: laser_ok as u8,
-            ..ObstacleVelocity::zeroed()
-        };
+        self.vel = out.vel;
         let _ = self.vel_pub.publish(&mut self.vel);
-        CycleResult::faults(faults)
+        CycleResult::faults(out.faults)
     }
 }
 
@@ -284,8 +132,10 @@ fn main() -> ExitCode {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use avoidance::MAX_BEAMS;
     use haptop_core::alloc_count::{count_allocations, CountingAllocator};
     use haptop_runtime::{now_ns, open_node, remove_all_resources};
+    use ipc_types::fault;
 
     #[global_allocator]
     static ALLOC: CountingAllocator = CountingAllocator;

@@ -6,12 +6,8 @@
 //! The avoidance service runs one cycle per recorded `ObstacleVelocity`
 //! (100 Hz). Each cycle is replayed with `now` = that sample's `t_ns` and
 //! the latest input of each topic the service could have seen then,
-//! calling the avoidance library's public functions in the order its
-//! process shell (`services/avoidance/src/main.rs`) calls them:
-//! `BlindMemory::update` and `project_scan` on each new scan (§4.2),
-//! `v_ob_with_memory` around x_d (7)(8)(23), `BlindSpot::step_mode` on the
-//! operator's displacement (§4.3), with the shell's freshness limits and
-//! plausibility checks (`haptop_runtime::checks`).
+//! through the service's own per-cycle step (`avoidance::cycle`, which its
+//! process shell runs too) with the service's freshness limits.
 //!
 //! Which inputs a cycle saw is known up to a few microseconds only: an
 //! input is published at some instant between its `t_ns` and the
@@ -39,18 +35,17 @@
 //! comparison at evenly spaced times.
 
 use crate::read::{Rec, Recording};
-use avoidance::{AvoidParams, BlindMemory, BlindSpot, Features, ScanGeometry, MAX_BEAMS};
-use haptop_runtime::{checks, is_fresh};
+use avoidance::cycle::{AvoidanceState, CycleInputs};
+use avoidance::AvoidParams;
+use haptop_runtime::is_fresh;
 use ipc_types::*;
 use std::collections::HashMap;
 
-/// Age limits of the avoidance shell (`services/avoidance/src/main.rs`)
-/// \[ns\]. They live in its binary, not its library, so they are restated
-/// here; a test of the replay against the shell's behaviour catches drift.
-pub const LASER_MAX_AGE_NS: u64 = 75_000_000;
-pub const VEHICLE_MAX_AGE_NS: u64 = 20_000_000;
-pub const TRAJECTORY_MAX_AGE_NS: u64 = 50_000_000;
-pub const JOYSTICK_MAX_AGE_NS: u64 = 50_000_000;
+/// The avoidance service's age limits, from its library (the same
+/// constants its process shell uses).
+pub use avoidance::cycle::{
+    JOYSTICK_MAX_AGE_NS, LASER_MAX_AGE_NS, TRAJECTORY_MAX_AGE_NS, VEHICLE_MAX_AGE_NS,
+};
 
 /// How the comparison is judged.
 #[derive(Debug, Clone, Copy)]
@@ -118,70 +113,18 @@ pub struct ReplayReport {
     pub pass: bool,
 }
 
-/// The avoidance state the shell keeps between cycles.
+/// The avoidance service's own per-cycle step and state
+/// (`avoidance::cycle`), fed with recorded samples.
 #[derive(Clone)]
-struct State {
-    features: Box<Features>,
-    memory: Box<BlindMemory>,
-    blind: BlindSpot,
-    have_features: bool,
-    last_scan: (u64, u64),
-    scan_ok: bool,
-}
+struct State(AvoidanceState);
 
 impl State {
     fn new() -> Self {
-        State {
-            features: Box::default(),
-            memory: Box::default(),
-            blind: BlindSpot::new(),
-            have_features: false,
-            last_scan: (0, 0),
-            scan_ok: false,
-        }
+        State(AvoidanceState::new())
     }
 
-    fn drop_laser_state(&mut self) {
-        self.scan_ok = false;
-        self.have_features = false;
-        self.memory.clear();
-    }
-
-    /// §4.2 on a new scan with the pose `v` (the shell's `process_scan`).
-    /// Returns whether the scan was projected.
-    fn process_scan(&mut self, s: &LaserScan, v: &VehicleState, p: &AvoidParams) -> bool {
-        let n = s.n_ranges as usize;
-        let geom = ScanGeometry {
-            n,
-            angle_min_rad: s.angle_min_rad,
-            angle_increment_rad: s.angle_increment_rad,
-        };
-        let t_s = s.t_ns as f64 * 1e-9;
-        let yaw = haptop_core::yaw_of_wxyz(v.q_wxyz);
-        if self.have_features {
-            let prev_s = self.last_scan.1 as f64 * 1e-9;
-            self.memory
-                .update(&self.features, prev_s, t_s, v.x_m, yaw, &geom, p);
-        }
-        let st = avoidance::project_scan(
-            &s.ranges_mm[..n.min(MAX_BEAMS)],
-            &geom,
-            v.x_m,
-            v.q_wxyz,
-            p,
-            &mut self.features,
-        );
-        self.last_scan = (s.seq, s.t_ns);
-        if st.scan_fault {
-            self.drop_laser_state();
-            return false;
-        }
-        self.scan_ok = true;
-        self.have_features = true;
-        true
-    }
-
-    /// One cycle of the shell at `now` with the latest input of each topic.
+    /// One cycle at `now` with the latest input of each topic: the
+    /// service's freshness limits, then exactly its step.
     fn cycle(
         &mut self,
         now: u64,
@@ -192,74 +135,13 @@ impl State {
         p: &AvoidParams,
     ) -> ObstacleVelocity {
         let fresh = |t: u64, max: u64| is_fresh(t, now, max);
-        let veh = veh
-            .filter(|v| fresh(v.t_ns, VEHICLE_MAX_AGE_NS))
-            .filter(|v| checks::vehicle_state_ok(v));
-        let sp = sp
-            .filter(|s| fresh(s.t_ns, TRAJECTORY_MAX_AGE_NS))
-            .filter(|s| checks::trajectory_setpoint_ok(s));
-        let joy = joy
-            .filter(|j| fresh(j.t_ns, JOYSTICK_MAX_AGE_NS))
-            .filter(|j| checks::joystick_setpoint_ok(j));
-
-        let mut laser_ok = false;
-        match scan.filter(|s| fresh(s.t_ns, LASER_MAX_AGE_NS)) {
-            None => self.scan_ok = false,
-            Some(s) if !checks::laser_scan_header_ok(s) => self.drop_laser_state(),
-            Some(s) => {
-                if (s.seq, s.t_ns) != self.last_scan {
-                    match veh {
-                        Some(v) => {
-                            self.process_scan(s, v, p);
-                        }
-                        None => self.scan_ok = false,
-                    }
-                }
-                laser_ok = self.scan_ok && veh.is_some();
-            }
-        }
-
-        let centre = sp.map(|s| s.x_d_m).or(veh.map(|v| v.x_m));
-        let (v_ob, n_inside, d_min_m) = match centre {
-            Some(x_d) if laser_ok && self.have_features => {
-                let vo = avoidance::v_ob_with_memory(&self.features, &self.memory, x_d, p);
-                if vo.input_fault {
-                    ([0.0; 3], 0, f64::INFINITY)
-                } else {
-                    (vo.v_ob, vo.n_inside, vo.d_min_m)
-                }
-            }
-            _ => ([0.0; 3], 0, f64::INFINITY),
+        let inputs = CycleInputs {
+            scan: scan.filter(|s| fresh(s.t_ns, LASER_MAX_AGE_NS)),
+            vehicle: veh.filter(|v| fresh(v.t_ns, VEHICLE_MAX_AGE_NS)),
+            setpoint: sp.filter(|s| fresh(s.t_ns, TRAJECTORY_MAX_AGE_NS)),
+            joystick: joy.filter(|j| fresh(j.t_ns, JOYSTICK_MAX_AGE_NS)),
         };
-
-        let (hold, yaw_target) = match (joy, sp, veh) {
-            (Some(j), Some(s), Some(v)) => {
-                let g = self.blind.step_mode(
-                    j.x_r_m,
-                    s.xr_hat_m,
-                    haptop_core::yaw_of_wxyz(v.q_wxyz),
-                    BlindSpot::fine_positioning(j.in_sphere != 0, j.xd_r_mps, p),
-                    p,
-                );
-                (g.hold_translation, g.yaw_target_rad)
-            }
-            _ => (false, f64::NAN),
-        };
-        ObstacleVelocity {
-            // provenance: the scan whose features v_ob comes from
-            scan_t_ns: if laser_ok && self.have_features {
-                self.last_scan.1
-            } else {
-                0
-            },
-            v_ob_mps: v_ob,
-            d_min_m,
-            yaw_target_rad: yaw_target,
-            n_inside,
-            hold_translation: hold as u8,
-            laser_ok: laser_ok as u8,
-            ..ObstacleVelocity::zeroed()
-        }
+        self.0.step(&inputs, p).vel
     }
 }
 
@@ -502,7 +384,7 @@ pub fn replay_avoidance(rec: &mut Recording, o: &ReplayOptions) -> Result<Replay
         joys.commit(chosen[3]);
 
         if let Some(w) = warm_until {
-            if w == u64::MAX && state.have_features {
+            if w == u64::MAX && state.0.has_features() {
                 warm_until = Some(b + o.warmup_ns);
             }
             if b < warm_until.unwrap_or(0) {
