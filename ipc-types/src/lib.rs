@@ -364,7 +364,9 @@ pub struct ServiceHealth {
     pub input_faults: u64,
     /// [`fault`] bits seen in the last reporting interval.
     pub last_fault: u32,
-    /// 1 when SCHED_FIFO, 1 << 1 mlockall, 1 << 2 pinned.
+    /// 1 when SCHED_FIFO, 1 << 1 mlockall, 1 << 2 pinned; 1 << 3
+    /// ([`ServiceHealth::STOPPING`]) in the last sample of a process that
+    /// stops on purpose.
     pub rt_flags: u32,
     /// Process CPU time used since start \[ns\].
     pub cpu_time_ns: u64,
@@ -374,6 +376,10 @@ impl ServiceHealth {
     pub const RT_FIFO: u32 = 1;
     pub const RT_MLOCK: u32 = 1 << 1;
     pub const RT_PINNED: u32 = 1 << 2;
+    /// The process is ending on purpose (the simulated world at the end of
+    /// its scenario, a service on SIGTERM): its streams stopping from now
+    /// on is not a fault.
+    pub const STOPPING: u32 = 1 << 3;
 }
 
 macro_rules! impl_zeroed {

@@ -191,7 +191,8 @@ pub struct EventRecord {
     pub service: String,
     /// `mode`, `exited`, `hung`, `restart-requested`, `restarted`,
     /// `producing`, `intensity-exceeded`, `start-timeout`, `stall`,
-    /// `spawn-failed`; operator restarts: `successor-started`, `handover`
+    /// `spawn-failed`, `world-ending` (the world announced the end of its
+    /// scenario); operator restarts: `successor-started`, `handover`
     /// (the successor produces, the predecessor is told to stop),
     /// `handover-failed`.
     pub kind: String,
@@ -556,6 +557,7 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
     let mut next = Instant::now();
     let mut tick: u64 = 0;
     let mut retiring: Vec<Retiring> = Vec::new();
+    let mut world_ending = false;
     // (service, pid) of the health samples of this check: a successor is
     // producing once its own health sample arrives
     let mut health_pids: Vec<(u32, u32)> = Vec::with_capacity(64);
@@ -791,6 +793,32 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
             true
         });
 
+        // The world announced the end of its scenario: from here on the
+        // devices it emulates go silent on purpose; wait for its exit
+        // without judging anything.
+        if !world_ending
+            && last
+                .get(&svc::SIM)
+                .is_some_and(|h| h.rt_flags & ServiceHealth::STOPPING != 0)
+        {
+            world_ending = true;
+            let r = EventRecord {
+                t_ns: now_t,
+                t_s: now_t.saturating_sub(t0) as f64 * 1e-9,
+                service: "sim".into(),
+                kind: "world-ending".into(),
+                ..Default::default()
+            };
+            log_event(&r);
+            records.push(r);
+        }
+        if world_ending {
+            if launch::interrupt::requested() {
+                interrupted = true;
+                break;
+            }
+            continue;
+        }
         events.clear();
         let v = fs.step(&obs, &mut events);
         let changed = state.mode != v.mode as u8 || state.alarm != v.alarm as u8;

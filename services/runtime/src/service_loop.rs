@@ -192,6 +192,22 @@ impl ServiceLoop {
         self.stats.end_interval();
     }
 
+    /// The last health sample of a process that stops on purpose: marked
+    /// [`ServiceHealth::STOPPING`], so that the supervisor does not take the
+    /// end of its streams for a fault.
+    pub fn publish_final_health(&mut self, now_ns: u64) {
+        self.stats.fill(&mut self.health, now_ns);
+        self.health.rt_flags |= ServiceHealth::STOPPING;
+        match self.health_pub.as_mut() {
+            Some(p) => {
+                if p.publish(&mut self.health).is_err() {
+                    self.health_errors += 1;
+                }
+            }
+            None => self.health_errors += 1,
+        }
+    }
+
     /// Statistics so far.
     pub fn stats(&self) -> &LoopStats {
         &self.stats

@@ -814,7 +814,9 @@ fn run(args: Args) -> Result<bool, String> {
         lat,
         ..
     } = st;
-    lp.publish_health(now_ns());
+    // the scenario is over: tell the supervisor before the (long) writing of
+    // the outputs, during which the devices are silent on purpose
+    lp.publish_final_health(now_ns());
     drop(lp);
     if dev.laser.is_some() || dev.autopilot.is_some() {
         let j = serde_json::json!({
