@@ -151,6 +151,11 @@ pub mod limits {
     /// machine (or the supervisor) stalled; the stalled time is not counted
     /// against any stream \[ns\].
     pub const STALL_GAP_NS: u64 = 8_000_000;
+    /// A process past its deadline is hung only if another process on its
+    /// CPU produced meanwhile (the CPU ran); when none did, the CPU itself
+    /// stalled (a hypervisor or SMI freeze) and killing would not help. Past
+    /// this much silence of the whole CPU it is judged hung anyway \[ns\].
+    pub const CPU_STALL_MAX_NS: u64 = 500_000_000;
 }
 
 #[cfg(test)]

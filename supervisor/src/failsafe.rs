@@ -40,6 +40,10 @@ pub struct Limits {
     pub vehicle_max_age_ns: u64,
     pub check_period_ns: u64,
     pub stall_gap_ns: u64,
+    /// See `limits::CPU_STALL_MAX_NS`.
+    pub cpu_stall_max_ns: u64,
+    /// CPU each process is pinned to (`ipc_types::SERVICES`).
+    pub cpus: [usize; N],
     /// Whether a laser stream is expected at all.
     pub laser_expected: bool,
 }
@@ -53,6 +57,8 @@ impl Default for Limits {
             vehicle_max_age_ns: limits::VEHICLE_MAX_AGE_NS,
             check_period_ns: limits::CHECK_PERIOD_NS,
             stall_gap_ns: limits::STALL_GAP_NS,
+            cpu_stall_max_ns: limits::CPU_STALL_MAX_NS,
+            cpus: ipc_types::SERVICES.map(|s| s.cpu),
             laser_expected: true,
         }
     }
@@ -75,6 +81,11 @@ pub struct ProcObs {
     pub running: bool,
     /// Production time of the newest output sample seen this check.
     pub output_t_ns: Option<u64>,
+    /// Production time of the newest sample of any kind the process itself
+    /// published this check (evidence that its CPU runs), when its judged
+    /// output is produced elsewhere (the world's vehicle state comes through
+    /// the controller's MAVLink link). `None`: `output_t_ns` is the evidence.
+    pub alive_t_ns: Option<u64>,
     /// The operator asked for a restart (`haptop restart NAME`).
     pub restart_requested: bool,
 }
@@ -190,6 +201,8 @@ struct Proc {
     state: ProcState,
     /// Newest output, virtual time (stalls removed).
     last_output_v: u64,
+    /// Newest sample it published of any kind, virtual time.
+    last_alive_v: u64,
     /// Restart times (real clock) within the window, ring.
     restarts: [u64; 16],
     n_restarts: usize,
@@ -239,6 +252,7 @@ impl Failsafe {
         let mut procs = [Proc {
             state: ProcState::Unmanaged,
             last_output_v: now_ns,
+            last_alive_v: now_ns,
             restarts: [0; 16],
             n_restarts: 0,
             fault_at: now_ns,
@@ -358,6 +372,20 @@ impl Failsafe {
         }
         self.prev_now = Some(now);
         let vnow = now.saturating_sub(self.credit_ns);
+        // Liveness evidence of every process first: a hang is judged
+        // against what its CPU neighbours did in the same check.
+        for i in 0..N {
+            let o = &o.procs[i];
+            let t = match (o.output_t_ns, o.alive_t_ns) {
+                (Some(a), Some(b)) => Some(a.max(b)),
+                (a, b) => a.or(b),
+            };
+            if let Some(t) = t {
+                let v = self.virt(t, vnow);
+                let p = &mut self.procs[i];
+                p.last_alive_v = p.last_alive_v.max(v);
+            }
+        }
 
         // Streams.
         for j in o.joy.iter().flatten() {
@@ -471,6 +499,21 @@ impl Failsafe {
         }
     }
 
+    /// Whether another running process on `i`'s CPU published something
+    /// within the last `window` (so the CPU ran while `i` was silent).
+    fn cpu_ran(&self, i: usize, vnow: u64, window: u64) -> bool {
+        let cpu = self.limits.cpus[i];
+        (0..N).any(|j| {
+            j != i
+                && self.limits.cpus[j] == cpu
+                && matches!(
+                    self.procs[j].state,
+                    ProcState::Up | ProcState::Starting { .. }
+                )
+                && vnow.saturating_sub(self.procs[j].last_alive_v) < window
+        })
+    }
+
     fn step_proc(
         &mut self,
         i: usize,
@@ -541,7 +584,11 @@ impl Failsafe {
                     return Action::Kill;
                 }
                 let age = vnow.saturating_sub(p.last_output_v);
-                if age > c.deadline_ns() && !world {
+                if age > c.deadline_ns()
+                    && !world
+                    && (self.cpu_ran(i, vnow, age) || age > self.limits.cpu_stall_max_ns)
+                {
+                    let p = &mut self.procs[i];
                     ev(events, EventKind::Hung { age_ns: age });
                     p.fault_at = now;
                     p.state = ProcState::Killing { since: now };
@@ -1105,5 +1152,58 @@ mod tests {
             "the gone process is restarted at once"
         );
         assert!(f.kills[TRAJ] >= 1, "the silent one is killed as hung");
+    }
+
+    #[test]
+    fn a_frozen_cpu_is_not_a_hang_but_a_silent_process_next_to_busy_ones_is() {
+        // every process of CPU 0 silent for 60 ms (the host froze that
+        // core): no kill, no restart, no mode change
+        let mut f = Fake::new();
+        f.run(1000);
+        let cpu0: Vec<usize> = (0..N)
+            .filter(|&i| ipc_types::SERVICES[i].cpu == 0 && managed()[i])
+            .collect();
+        assert!(cpu0.len() >= 3);
+        for &i in &cpu0 {
+            f.producing[i] = false;
+        }
+        f.run(60);
+        for &i in &cpu0 {
+            f.producing[i] = true;
+        }
+        let v = f.run(200);
+        assert_eq!(f.kills, [0; N], "a core freeze killed processes");
+        assert_eq!(v.mode, Mode::Normal);
+        // one of them silent while its neighbours run: hung at its deadline
+        f.producing[TRAJ] = false;
+        let mut t = 0;
+        while f.kills[TRAJ] == 0 {
+            f.tick(2 * MS);
+            t += 2;
+            assert!(t < 100, "not detected");
+        }
+        assert!(
+            t as u64 * MS <= CONTRACTS[TRAJ].deadline_ns() + 2 * 2 * MS,
+            "detected after {t} ms"
+        );
+    }
+
+    #[test]
+    fn a_whole_cpu_silent_past_the_stall_limit_is_hung() {
+        let mut f = Fake::new();
+        f.run(1000);
+        for i in 0..N {
+            if ipc_types::SERVICES[i].cpu == 0 {
+                f.producing[i] = false;
+            }
+        }
+        let limit_ms = limits::CPU_STALL_MAX_NS / MS;
+        f.run(limit_ms - 10);
+        assert_eq!(f.kills, [0; N]);
+        f.run(30);
+        assert!(
+            f.kills[TRAJ] >= 1,
+            "a silent core is judged hung past the limit"
+        );
     }
 }

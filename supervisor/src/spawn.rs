@@ -356,6 +356,9 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
     let mut avoid_sub = Sub::<ObstacleVelocity>::new(&vnode).map_err(e)?;
     let mut traj_sub = Sub::<TrajectorySetpoint>::new(&vnode).map_err(e)?;
     let mut ctrl_sub = Sub::<AttitudeCommand>::new(&vnode).map_err(e)?;
+    // The world's own 1 kHz stream (the haptic device it emulates): proof
+    // that its CPU runs, for telling a frozen core from a hung process.
+    let mut world_device_sub = Sub::<DeviceState>::new(&gnode).map_err(e)?;
 
     let t0 = now_ns();
     // Adopting: the flight's mode is what the trajectory obeys now (its
@@ -636,6 +639,7 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
             (svc::CONTROLLER, newest(&mut ctrl_sub)),
             (svc::SIM, obs.vehicle_t_ns),
         ];
+        obs.procs[svc::SIM as usize].alive_t_ns = newest(&mut world_device_sub);
         for (i, t) in outputs {
             obs.procs[i as usize].output_t_ns = t;
             if t.is_some() {
