@@ -28,6 +28,9 @@
 use ipc_types::contract::{limits, Contract, Criticality, CONTRACTS};
 use ipc_types::{fault, Mode};
 
+/// 1 ms \[ns\].
+const MS_NS: u64 = 1_000_000;
+
 /// Number of processes (indexes of `ipc_types::SERVICES`).
 pub const N: usize = CONTRACTS.len();
 
@@ -500,7 +503,11 @@ impl Failsafe {
     }
 
     /// Whether another running process on `i`'s CPU published something
-    /// within the last `window` (so the CPU ran while `i` was silent).
+    /// within the last `window`. The hang check asks for the window after
+    /// `i`'s next output was due (its age less one period and 1 ms): a
+    /// neighbour that ran then proves the CPU ran when `i` should have; one
+    /// that merely ran after `i`'s last output but before a freeze of the
+    /// whole core proves nothing.
     fn cpu_ran(&self, i: usize, vnow: u64, window: u64) -> bool {
         let cpu = self.limits.cpus[i];
         (0..N).any(|j| {
@@ -586,7 +593,8 @@ impl Failsafe {
                 let age = vnow.saturating_sub(p.last_output_v);
                 if age > c.deadline_ns()
                     && !world
-                    && (self.cpu_ran(i, vnow, age) || age > self.limits.cpu_stall_max_ns)
+                    && (self.cpu_ran(i, vnow, age.saturating_sub(c.period_ns() + MS_NS))
+                        || age > self.limits.cpu_stall_max_ns)
                 {
                     let p = &mut self.procs[i];
                     ev(events, EventKind::Hung { age_ns: age });
@@ -1164,16 +1172,24 @@ mod tests {
             .filter(|&i| ipc_types::SERVICES[i].cpu == 0 && managed()[i])
             .collect();
         assert!(cpu0.len() >= 3);
-        for &i in &cpu0 {
-            f.producing[i] = false;
+        // at every phase of the 5 and 10 ms loops (their last outputs before
+        // the freeze staggered differently each time)
+        for phase_ms in 0..10u64 {
+            f.run(2 * phase_ms + 2);
+            for &i in &cpu0 {
+                f.producing[i] = false;
+            }
+            f.run(60);
+            for &i in &cpu0 {
+                f.producing[i] = true;
+            }
+            let v = f.run(200);
+            assert_eq!(
+                f.kills, [0; N],
+                "a core freeze killed processes (phase {phase_ms} ms)"
+            );
+            assert_eq!(v.mode, Mode::Normal);
         }
-        f.run(60);
-        for &i in &cpu0 {
-            f.producing[i] = true;
-        }
-        let v = f.run(200);
-        assert_eq!(f.kills, [0; N], "a core freeze killed processes");
-        assert_eq!(v.mode, Mode::Normal);
         // one of them silent while its neighbours run: hung at its deadline
         f.producing[TRAJ] = false;
         let mut t = 0;
