@@ -49,9 +49,14 @@ enum Cmd {
         /// Print no progress.
         #[arg(long, short)]
         quiet: bool,
-        /// iceoryx2 domain (resource prefix) of the vehicle processes.
-        #[arg(long, default_value = ipc_types::DEFAULT_VEHICLE_PREFIX)]
-        vehicle_domain: String,
+        /// The host configuration (`haptop config show` prints one); its
+        /// `[domains]` give the iceoryx2 domains unless the flags below do.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// iceoryx2 domain (resource prefix) of the vehicle processes
+        /// [default: from --config, else haptop_uav_].
+        #[arg(long)]
+        vehicle_domain: Option<String>,
         /// iceoryx2 domain of the ground-station processes. Until the
         /// WiFi link service bridges two domains, both sides share the
         /// vehicle's (the default).
@@ -120,6 +125,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             out,
             list,
             quiet,
+            config,
             vehicle_domain,
             ground_domain,
         } => {
@@ -139,8 +145,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
             if in_process {
                 sim_in_process(s, &out, quiet)
             } else {
-                let ground = ground_domain.unwrap_or_else(|| vehicle_domain.clone());
-                sim_multi_process(&name, &s, &out, quiet, &vehicle_domain, &ground)
+                let (vehicle, ground) =
+                    flight_domains(config.as_deref(), vehicle_domain, ground_domain)?;
+                sim_multi_process(&name, &s, &out, quiet, &vehicle, &ground)
             }
         }
         Cmd::Emulate(a) => emulate::run(a),
@@ -173,6 +180,34 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::from(code.clamp(0, 255) as u8))
         }
     }
+}
+
+/// The iceoryx2 domains of a flight: the flags, else the configuration's
+/// `[domains]`, else the defaults (both sides in the vehicle's domain).
+/// Two different domains are refused while no link service bridges them.
+fn flight_domains(
+    config: Option<&std::path::Path>,
+    vehicle: Option<String>,
+    ground: Option<String>,
+) -> Result<(String, String)> {
+    let cfg = match config {
+        Some(p) => Some(haptop_config::load_file(p).map_err(|e| anyhow::anyhow!("{e}"))?),
+        None => None,
+    };
+    let vehicle = vehicle
+        .or_else(|| cfg.as_ref().map(|c| c.domains.vehicle_prefix.clone()))
+        .unwrap_or_else(|| ipc_types::DEFAULT_VEHICLE_PREFIX.to_string());
+    let ground = ground
+        .or_else(|| cfg.as_ref().map(|c| c.domains.ground_prefix.clone()))
+        .unwrap_or_else(|| vehicle.clone());
+    if ground != vehicle {
+        bail!(
+            "the ground domain {ground:?} differs from the vehicle domain {vehicle:?}, but no link \
+             service bridges two domains yet: the joystick would never reach the vehicle. Set \
+             [domains] ground_prefix = vehicle_prefix (or pass the same --ground-domain)"
+        );
+    }
+    Ok((vehicle, ground))
 }
 
 /// Flies a scenario with the supervisor and every service as separate OS
@@ -421,5 +456,62 @@ fn print_summary(s: &sim::report::Summary) {
             c.value,
             c.limit
         );
+    }
+}
+
+#[cfg(test)]
+mod domain_tests {
+    use super::flight_domains;
+
+    fn cfg_file(tag: &str, text: &str) -> std::path::PathBuf {
+        let p = std::env::temp_dir().join(format!("haptop-dom-{tag}-{}.toml", std::process::id()));
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    #[test]
+    fn domains_come_from_flags_then_config_then_defaults() {
+        assert_eq!(
+            flight_domains(None, None, None).unwrap(),
+            ("haptop_uav_".into(), "haptop_uav_".into())
+        );
+        let same = cfg_file(
+            "same",
+            "[domains]\nvehicle_prefix = \"fleet_a_\"\nground_prefix = \"fleet_a_\"\n",
+        );
+        assert_eq!(
+            flight_domains(Some(&same), None, None).unwrap(),
+            ("fleet_a_".into(), "fleet_a_".into())
+        );
+        // flags win over the file
+        assert_eq!(
+            flight_domains(Some(&same), Some("x_".into()), Some("x_".into())).unwrap(),
+            ("x_".into(), "x_".into())
+        );
+        let _ = std::fs::remove_file(same);
+    }
+
+    #[test]
+    fn split_domains_are_refused_until_a_link_bridges_them() {
+        let split = cfg_file(
+            "split",
+            "[domains]\nvehicle_prefix = \"v_\"\nground_prefix = \"g_\"\n",
+        );
+        let e = flight_domains(Some(&split), None, None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("no link"), "{e}");
+        let _ = std::fs::remove_file(split);
+    }
+
+    #[test]
+    fn a_bad_config_is_a_file_line_error() {
+        let bad = cfg_file("bad", "[domains]\nvehicle_prefx = \"v_\"\n");
+        let e = flight_domains(Some(&bad), None, None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(":2:"), "{e}");
+        assert!(e.contains("vehicle_prefx"), "{e}");
+        let _ = std::fs::remove_file(bad);
     }
 }
