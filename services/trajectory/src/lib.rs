@@ -31,10 +31,10 @@ pub const MAX_DT_S: f64 = 0.05;
 /// fault); this keeps every product in the filter finite.
 pub const MAX_ABS_INPUT: f64 = 1.0e6;
 
-/// Safe-hover entry keeps the current `x_d` (and brakes it to a stop at
-/// `a_max`) when it is within this distance of the vehicle \[m\]; farther
-/// away (a setpoint the vehicle is not tracking) `x_d` is re-based onto the
-/// vehicle with zero velocity. 0.3 m is several times the worst tracking error
+/// Safe-hover entry re-bases `x_d` onto the vehicle; when `x_d` was within
+/// this distance of it \[m\] (the vehicle is tracking it) the filter keeps
+/// its velocity and brakes it to a stop at `a_max`; farther away (a setpoint
+/// the vehicle is not tracking) it starts at rest. 0.3 m is several times the worst tracking error
 /// of a nominal flight (≈ 0.1 m in the hallway) and well below the closest
 /// allowed approach to an obstacle.
 pub const SAFE_HOVER_REBASE_M: f64 = 0.3;
@@ -264,11 +264,11 @@ impl TrajectoryGenerator {
     /// * Yaw: the reference moves toward `yaw_target_rad` along the shorter
     ///   way at most `yaw_rate_max_radps`; NaN target = hold the yaw reference.
     ///
-    /// Modes: `safe_hover` (entry folds `∫v̂_ob` into `x̂_r`, so `x_d` is
-    /// continuous, and brakes `ẋ̂_r` at `a_max` to a stop: `x_d` comes to rest
-    /// `|ẋ̂_r|²/(2 a_max)` past the entry point and stays there; when `x_d` is
-    /// more than [`SAFE_HOVER_REBASE_M`] from `x_vehicle`, entry instead
-    /// re-bases `x_d = x_vehicle` at rest. Then `x_r` and the yaw target are
+    /// Modes: `safe_hover` (entry sets `x_d = x_vehicle` (`∫v̂_ob` folded into
+    /// `x̂_r`) and brakes `ẋ̂_r` at `a_max` to a stop: `x_d` comes to rest
+    /// `|ẋ̂_r|²/(2 a_max)` past the vehicle's position and stays there; when
+    /// `x_d` was more than [`SAFE_HOVER_REBASE_M`] from `x_vehicle`, `ẋ̂_r`
+    /// starts at zero instead. Then `x_r` and the yaw target are
     /// ignored while `v̂_ob` still acts; on exit `∫v̂_ob` is folded into
     /// `x̂_r`, so that the re-anchored `x_r = x_d` causes no motion). `hold_translation`: brake `x̂_r` at
     /// `a_max` to a stop and hold it; `v̂_ob` still acts.
@@ -306,10 +306,12 @@ impl TrajectoryGenerator {
             let vehicle_ok = sane3(&inp.x_vehicle);
             let near = vehicle_ok && (x_d - v3(inp.x_vehicle)).norm() <= SAFE_HOVER_REBASE_M;
             if near {
-                // The vehicle is tracking x_d: keep it continuous and brake
-                // its velocity to a stop at a_max below (a step to zero
-                // velocity would make the vehicle overshoot the hold point).
-                self.xr_hat = x_d;
+                // The vehicle is tracking x_d: hold where the vehicle IS
+                // (x_d may lead it by the tracking error), keeping the
+                // filter's velocity, which the vehicle is flying, and brake
+                // it to a stop at a_max below: a smooth deceleration the
+                // vehicle can follow, not a velocity step it would overshoot.
+                self.xr_hat = v3(inp.x_vehicle);
             } else {
                 // x_d is not where the vehicle is (or the vehicle position is
                 // unusable): freeze at the vehicle, else at x_d, at rest.

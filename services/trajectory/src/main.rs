@@ -545,17 +545,12 @@ mod tests {
             s.v_d_mps,
             moving.v_d_mps
         );
-        // stage 2: 250 ms after the fault began: safe hover where the hold
-        // braked x_d to (the vehicle tracks it: no re-base, no jump)
-        let held = s.x_d_m;
+        // stage 2: 250 ms after the fault began: safe hover at the vehicle
+        // (the hold had already braked the filter to rest: nothing moves on)
         let (s, _, _) = cycles(&mut sh, &mut w, t, 12, x_now, None, 1, [0.0; 3]);
         assert_eq!(s.mode, Mode::SafeHover as u8);
-        for i in 0..3 {
-            assert!(
-                (s.x_d_m[i] - held[i]).abs() < 0.01,
-                "{:?} {held:?}",
-                s.x_d_m
-            );
+        for (i, x) in x_now.iter().enumerate() {
+            assert!((s.x_d_m[i] - x).abs() < 0.01, "{:?} {x_now:?}", s.x_d_m);
             assert!(s.v_d_mps[i].abs() < 1e-9, "{:?}", s.v_d_mps);
         }
     }

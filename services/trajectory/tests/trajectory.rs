@@ -135,10 +135,10 @@ fn safe_hover_brakes_x_d_to_a_stop_and_avoidance_still_acts() {
     let v0 = norm(before.v_d);
     let o = g.step(&inp, DT);
     assert!(o.safe_hover);
+    // held where the vehicle is, moving on at the braked filter velocity
     assert!(
-        norm(sub(o.x_d, before.x_d)) <= v0 * DT + 1e-9,
-        "x_d jumped on entry: {:?} -> {:?}",
-        before.x_d,
+        norm(sub(o.x_d, x_vehicle)) <= v0 * DT + 1e-9,
+        "x_d not at the vehicle on entry: {:?} vs {x_vehicle:?}",
         o.x_d
     );
     assert!(norm(o.xr_hat_ddot) <= a_max + 1e-9);
@@ -159,7 +159,7 @@ fn safe_hover_brakes_x_d_to_a_stop_and_avoidance_still_acts() {
         "stopped after {stop_s} s, braking at a_max takes {} s",
         v0 / a_max
     );
-    let run = norm(sub(o.x_d, before.x_d));
+    let run = norm(sub(o.x_d, x_vehicle));
     let ideal = v0 * v0 / (2.0 * a_max);
     assert!(
         (run - ideal).abs() < v0 * 2.0 * DT,
