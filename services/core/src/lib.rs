@@ -4,6 +4,7 @@
 //! function of its arguments, so it can run on a real-time path.
 
 pub mod alloc_count;
+pub mod splitmix;
 
 pub use nalgebra::{Matrix3, UnitQuaternion, Vector2, Vector3};
 

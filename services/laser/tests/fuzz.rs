@@ -31,26 +31,12 @@ fn cases() -> u32 {
         .unwrap_or(20_000)
 }
 
+use haptop_core::splitmix::SplitMix;
 struct Rng(u64);
 
-impl Rng {
-    fn next(&mut self) -> u64 {
-        // splitmix64
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    fn below(&mut self, n: u64) -> u64 {
-        if n == 0 {
-            0
-        } else {
-            self.next() % n
-        }
-    }
-    fn range(&mut self, lo: u64, hi: u64) -> u64 {
-        lo + self.below(hi - lo + 1)
+impl haptop_core::splitmix::SplitMix for Rng {
+    fn state(&mut self) -> &mut u64 {
+        &mut self.0
     }
 }
 

@@ -249,26 +249,16 @@ fn cases() -> u32 {
 
 /// splitmix64: a fast, seedable generator for the bulk of the cases
 /// (proptest's value trees cost ~0.2 ms per case in a debug build).
+use haptop_core::splitmix::SplitMix;
 struct Rng(u64);
 
+impl haptop_core::splitmix::SplitMix for Rng {
+    fn state(&mut self) -> &mut u64 {
+        &mut self.0
+    }
+}
+
 impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    fn below(&mut self, n: u64) -> u64 {
-        self.next() % n.max(1)
-    }
-    fn f32_in(&mut self, lo: f32, hi: f32) -> f32 {
-        lo + (hi - lo) * (self.next() >> 40) as f32 / (1u64 << 24) as f32
-    }
-    fn bytes(&mut self, max: u64) -> Vec<u8> {
-        let n = self.below(max);
-        (0..n).map(|_| self.next() as u8).collect()
-    }
     fn sample(&mut self) -> Sample {
         let mut q = [0f32; 4];
         for c in &mut q {
