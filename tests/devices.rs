@@ -314,7 +314,14 @@ fn flights_over_pseudo_terminals() {
                 r.scans_missing
             ),
         }
-        // The driver recovers by itself, and the laser is trusted again.
+        // The driver recovers by itself (the supervisor never restarted
+        // it: a sensor fault is a stale laser, not a hung driver), and the
+        // laser is trusted again.
+        assert!(
+            !r.supervisor_restart,
+            "{}: the supervisor restarted the driver",
+            r.kind
+        );
         assert!(
             r.recover_periods <= 200.0,
             "{}: first scan {:.1} periods after the fault",
