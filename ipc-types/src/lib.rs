@@ -397,20 +397,29 @@ macro_rules! impl_zeroed {
         }
     )*};
 }
-impl_zeroed!(
-    JoystickSetpoint,
-    DeviceState,
-    DeviceCommand,
-    HapticState,
-    LaserScan,
-    VehicleState,
-    ObstacleMap,
-    ObstacleVelocity,
-    TrajectorySetpoint,
-    AttitudeCommand,
-    SupervisorState,
-    ServiceHealth
-);
+/// Calls `$m!(Type, ...)` with every sample type, in the order of
+/// [`ALL_TOPICS`] (the recorder's test checks the two agree): the one list
+/// of them for code that must cover every type.
+#[macro_export]
+macro_rules! for_each_sample_type {
+    ($m:ident) => {
+        $m! {
+            JoystickSetpoint,
+            DeviceState,
+            DeviceCommand,
+            HapticState,
+            LaserScan,
+            VehicleState,
+            ObstacleMap,
+            ObstacleVelocity,
+            TrajectorySetpoint,
+            AttitudeCommand,
+            SupervisorState,
+            ServiceHealth
+        }
+    };
+}
+for_each_sample_type!(impl_zeroed);
 
 /// Trait every sample type implements so generic code can read stamps.
 pub trait Stamped: Copy + core::fmt::Debug + ZeroCopySend + 'static {

@@ -151,7 +151,7 @@ fn pollers() -> Vec<Box<dyn TopicPoller>> {
             vec![$(Box::new(Poller::<$t> { sub: None, next_try_ns: 0, reported: false }) as Box<dyn TopicPoller>),*]
         };
     }
-    crate::for_each_sample_type!(make)
+    ipc_types::for_each_sample_type!(make)
 }
 
 /// Sequence-gap accounting per (topic, publisher).

@@ -458,32 +458,12 @@ record_types! {
         deadline_misses: "cycles that finished after the next deadline",
         input_faults: "cycles with a stale or implausible input",
         last_fault: "fault bits of the last interval",
-        rt_flags: "1 SCHED_FIFO, 2 mlockall, 4 pinned",
+        rt_flags: "1 SCHED_FIFO, 2 mlockall, 4 pinned, 8 stopping on purpose",
         cpu_time_ns: "process CPU time [ns]",
     };
 }
 
-/// Calls `$m!(Type, ...)` with every recorded sample type, in the order of
-/// `ipc_types::ALL_TOPICS` (a test checks the two agree).
-#[macro_export]
-macro_rules! for_each_sample_type {
-    ($m:ident) => {
-        $m!(
-            JoystickSetpoint,
-            DeviceState,
-            DeviceCommand,
-            HapticState,
-            LaserScan,
-            VehicleState,
-            ObstacleMap,
-            ObstacleVelocity,
-            TrajectorySetpoint,
-            AttitudeCommand,
-            SupervisorState,
-            ServiceHealth
-        )
-    };
-}
+use ipc_types::for_each_sample_type;
 
 /// One recorded sample type.
 pub struct TypeInfo {
