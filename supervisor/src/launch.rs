@@ -453,4 +453,9 @@ fn stop_inherited(grace: Duration) {
     }
     std::thread::sleep(Duration::from_millis(20));
     reap();
+    // an inherited cyclictest (a dead supervisor's reference run) that had
+    // to be killed leaves its shared-memory statistics behind
+    for p in left {
+        crate::reference::remove_shm_of(p);
+    }
 }

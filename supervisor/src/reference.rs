@@ -100,6 +100,12 @@ pub fn start_for(contracts: &[(u64, u8)], duration_s: f64) -> Running {
     Running { children, note }
 }
 
+/// Removes `/dev/shm/cyclictest<pid>`, which cyclictest (rt-tests 2.x)
+/// creates for its statistics and does not remove when it exits.
+pub fn remove_shm_of(pid: u32) {
+    let _ = std::fs::remove_file(format!("/dev/shm/cyclictest{pid}"));
+}
+
 /// Waits for (or, when `stop_now`, stops) the runs and parses their histograms.
 pub fn finish(r: &mut Running, stop_now: bool) -> Reference {
     let mut runs = Vec::new();
@@ -108,7 +114,11 @@ pub fn finish(r: &mut Running, stop_now: bool) -> Reference {
         if stop_now {
             crate::launch::signal(child.id(), libc::SIGINT);
         }
-        match child.wait_with_output() {
+        let pid = child.id();
+        let waited = child.wait_with_output();
+        // cyclictest leaves its shared-memory statistics behind
+        remove_shm_of(pid);
+        match waited {
             Ok(out) => match parse_histogram(&String::from_utf8_lossy(&out.stdout)) {
                 Some((cycles, p50, p99, p999, max)) => runs.push(CyclicResult {
                     period_us,
@@ -259,6 +269,18 @@ mod tests {
         assert_eq!(count_at_least(s, 100), Some(6));
         assert_eq!(count_at_least(s, 101), Some(4));
         assert_eq!(count_at_least("# Histogram\n", 5), None);
+    }
+
+    #[test]
+    fn a_finished_reference_leaves_no_shared_memory() {
+        let mut r = start_for(&[(1000, 1)], 1.0);
+        let pids: Vec<u32> = r.children.iter().map(|c| c.2.id()).collect();
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        let _ = finish(&mut r, true);
+        for p in pids {
+            let f = format!("/dev/shm/cyclictest{p}");
+            assert!(!std::path::Path::new(&f).exists(), "{f} left behind");
+        }
     }
 
     #[test]
