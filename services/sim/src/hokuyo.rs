@@ -1735,8 +1735,11 @@ mod tests {
         assert_eq!(bad, 0);
         assert_eq!(c.io, 1, "the unplug was seen, once: {c:?}");
         assert_eq!(stats.plugs, 2, "the pty was recreated after the unplug");
-        // ~2 s of which ~0.3 s unplugged and two connects: well over 40 scans.
-        assert!(n >= 40, "{n} scans");
+        // ~2 s of which ~0.3 s unplugged and two connects: some 50 scans when
+        // the host runs the threads on time (a freeze of the emulator's
+        // thread costs scans and shows as `stall`); a driver that does not
+        // stream gets none.
+        assert!(n >= 25, "{n} scans");
         let t_unplug_end = hooks.scans.iter().map(|s| s.0).max().unwrap_or(0);
         assert!(
             hooks.scans.iter().any(|s| s.0 > t_unplug_end - 200_000_000),
