@@ -437,20 +437,7 @@ macro_rules! impl_stamped {
         }
     )*};
 }
-impl_stamped!(
-    JoystickSetpoint,
-    DeviceState,
-    DeviceCommand,
-    HapticState,
-    LaserScan,
-    VehicleState,
-    ObstacleMap,
-    ObstacleVelocity,
-    TrajectorySetpoint,
-    AttitudeCommand,
-    SupervisorState,
-    ServiceHealth
-);
+for_each_sample_type!(impl_stamped);
 
 #[cfg(test)]
 mod tests {

@@ -220,6 +220,19 @@ pub struct EventRecord {
     pub detail: String,
 }
 
+impl EventRecord {
+    /// A supervisor-side event (not from the failsafe) of `service` at `t_ns`.
+    fn at(t_ns: u64, t0: u64, service: &str, kind: &str) -> Self {
+        EventRecord {
+            t_ns,
+            t_s: t_ns.saturating_sub(t0) as f64 * 1e-9,
+            service: service.to_string(),
+            kind: kind.to_string(),
+            ..Default::default()
+        }
+    }
+}
+
 fn is_zero(v: &u64) -> bool {
     *v == 0
 }
@@ -540,12 +553,10 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
     let mut records: Vec<EventRecord> = Vec::new();
     if let Some(m) = adopt_mode {
         let r = EventRecord {
-            t_ns: adopted_ns,
-            kind: "adopted".into(),
             mode: m.as_str().into(),
             duration_ns: adopted_ns.saturating_sub(t0),
             detail: adoption.join("; "),
-            ..Default::default()
+            ..EventRecord::at(adopted_ns, t0, "", "adopted")
         };
         log_event(&r);
         records.push(r);
@@ -695,12 +706,8 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
                 match slots.iter_mut().find(|s| s.idx == i as usize) {
                     Some(s) if s.running && s.successor.is_none() => {
                         let mut r = EventRecord {
-                            t_ns: now_t,
-                            t_s: now_t.saturating_sub(t0) as f64 * 1e-9,
-                            service: name.clone(),
-                            kind: "restart-requested".into(),
                             detail: format!("operator; pid {} keeps running", s.proc.pid()),
-                            ..Default::default()
+                            ..EventRecord::at(now_t, t0, &name, "restart-requested")
                         };
                         log_event(&r);
                         records.push(r.clone());
@@ -733,12 +740,7 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
             };
             let name = SERVICES[s.idx].name;
             let pid = succ.pid();
-            let base = EventRecord {
-                t_ns: now_t,
-                t_s: now_t.saturating_sub(t0) as f64 * 1e-9,
-                service: name.to_string(),
-                ..Default::default()
-            };
+            let base = EventRecord::at(now_t, t0, name, "");
             let produced = health_pids
                 .iter()
                 .any(|&(svc_i, p)| svc_i as usize == s.idx && p == pid);
@@ -806,13 +808,7 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
                 .is_some_and(|h| h.rt_flags & ServiceHealth::STOPPING != 0)
         {
             world_ending = true;
-            let r = EventRecord {
-                t_ns: now_t,
-                t_s: now_t.saturating_sub(t0) as f64 * 1e-9,
-                service: "sim".into(),
-                kind: "world-ending".into(),
-                ..Default::default()
-            };
+            let r = EventRecord::at(now_t, t0, "sim", "world-ending");
             log_event(&r);
             records.push(r);
         }

@@ -97,57 +97,37 @@ fn read_float(
     }
 }
 
-impl JsonField for f64 {
-    #[inline]
-    fn write_json(&self, out: &mut String, path: &dyn Fn() -> String, inf: &mut InfList) {
-        // `{:?}` is the shortest representation that reads back exactly
-        // (exponent form for very large or small values): valid JSON.
-        write_float(
-            *self,
-            &|o: &mut String| {
-                let _ = write!(o, "{self:?}");
-            },
-            out,
-            path,
-            inf,
-        );
-    }
-    fn read_json(
-        v: &Value,
-        path: &dyn Fn() -> String,
-        inf: &Map<String, Value>,
-    ) -> Result<Self, String> {
-        read_float(v, path, inf)
-    }
-    fn schema(desc: &str) -> Value {
-        json!({"type": ["number", "null"], "description": desc})
-    }
+/// f64 and f32: the shortest `{:?}` form that reads back exactly (exponent
+/// form for very large or small values, valid JSON); NaN/±∞ as `write_float`.
+macro_rules! impl_json_float {
+    ($($t:ty),*) => {$(
+        impl JsonField for $t {
+            #[inline]
+            fn write_json(&self, out: &mut String, path: &dyn Fn() -> String, inf: &mut InfList) {
+                write_float(
+                    *self as f64,
+                    &|o: &mut String| {
+                        let _ = write!(o, "{self:?}");
+                    },
+                    out,
+                    path,
+                    inf,
+                );
+            }
+            fn read_json(
+                v: &Value,
+                path: &dyn Fn() -> String,
+                inf: &Map<String, Value>,
+            ) -> Result<Self, String> {
+                read_float(v, path, inf).map(|x| x as $t)
+            }
+            fn schema(desc: &str) -> Value {
+                json!({"type": ["number", "null"], "description": desc})
+            }
+        }
+    )*};
 }
-
-impl JsonField for f32 {
-    #[inline]
-    fn write_json(&self, out: &mut String, path: &dyn Fn() -> String, inf: &mut InfList) {
-        write_float(
-            *self as f64,
-            &|o: &mut String| {
-                let _ = write!(o, "{self:?}");
-            },
-            out,
-            path,
-            inf,
-        );
-    }
-    fn read_json(
-        v: &Value,
-        path: &dyn Fn() -> String,
-        inf: &Map<String, Value>,
-    ) -> Result<Self, String> {
-        read_float(v, path, inf).map(|x| x as f32)
-    }
-    fn schema(desc: &str) -> Value {
-        json!({"type": ["number", "null"], "description": desc})
-    }
-}
+impl_json_float!(f64, f32);
 
 impl<F: JsonField + Copy, const N: usize> JsonField for [F; N] {
     fn write_json(&self, out: &mut String, path: &dyn Fn() -> String, inf: &mut InfList) {

@@ -181,14 +181,7 @@ impl ServiceLoop {
     /// reporting interval. No allocation.
     pub fn publish_health(&mut self, now_ns: u64) {
         self.stats.fill(&mut self.health, now_ns);
-        match self.health_pub.as_mut() {
-            Some(p) => {
-                if p.publish(&mut self.health).is_err() {
-                    self.health_errors += 1;
-                }
-            }
-            None => self.health_errors += 1,
-        }
+        self.send_health();
         self.stats.end_interval();
     }
 
@@ -198,6 +191,10 @@ impl ServiceLoop {
     pub fn publish_final_health(&mut self, now_ns: u64) {
         self.stats.fill(&mut self.health, now_ns);
         self.health.rt_flags |= ServiceHealth::STOPPING;
+        self.send_health();
+    }
+
+    fn send_health(&mut self) {
         match self.health_pub.as_mut() {
             Some(p) => {
                 if p.publish(&mut self.health).is_err() {
