@@ -82,7 +82,7 @@ pub const DEFAULT_RESTART: RestartPolicy = RestartPolicy {
 pub const HANG_PERIODS: u32 = 3;
 
 /// Contracts of every process in [`SERVICES`], indexed the same way.
-pub const CONTRACTS: [Contract; 6] = [
+pub const CONTRACTS: [Contract; 8] = [
     Contract {
         service: svc::HAPTIC,
         deadline_periods: HANG_PERIODS * 5,
@@ -120,6 +120,20 @@ pub const CONTRACTS: [Contract; 6] = [
         service: svc::SIM,
         deadline_periods: HANG_PERIODS * 50,
         criticality: Criticality::World,
+        restart: DEFAULT_RESTART,
+    },
+    // The two ends of the WiFi link carry the joystick stream: while either
+    // is down the link is lost (safe hover), as with the haptic loop.
+    Contract {
+        service: svc::GS_LINK,
+        deadline_periods: HANG_PERIODS * 5,
+        criticality: Criticality::Link,
+        restart: DEFAULT_RESTART,
+    },
+    Contract {
+        service: svc::UAV_LINK,
+        deadline_periods: HANG_PERIODS * 5,
+        criticality: Criticality::Link,
         restart: DEFAULT_RESTART,
     },
 ];

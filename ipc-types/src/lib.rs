@@ -319,6 +319,67 @@ pub struct SupervisorState {
     pub mode_since_ns: u64,
 }
 
+/// Health of the ground ↔ vehicle link, as one side sees it. Producer: the
+/// `link` process of each host (`gs-link` in the ground domain, `uav-link` in
+/// the vehicle domain) at 50 Hz. Consumers: `supervisor`, `haptop status`,
+/// the recorder.
+///
+/// The link's own application-level freshness (heartbeats with sequence
+/// numbers and timestamps, NTP-style clock offset and round-trip time) is
+/// what decides "WiFi lost"; Zenoh's session lease (10 s) is far too slow.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("haptop::LinkState.v1")]
+#[repr(C)]
+pub struct LinkState {
+    pub t_ns: u64,
+    pub seq: u64,
+    /// [`LinkState::GROUND`] or [`LinkState::VEHICLE`].
+    pub side: u8,
+    /// 1 when the peer's heartbeat is fresh (it arrived within the link's
+    /// heartbeat age limit).
+    pub peer_ok: u8,
+    /// 1 once the clock offset to the peer has been estimated (setpoints
+    /// are refused before).
+    pub synced: u8,
+    pub _pad: [u8; 5],
+    /// Local CLOCK_MONOTONIC of the newest valid message from the peer
+    /// \[ns\] (0 = none yet).
+    pub last_rx_ns: u64,
+    /// Round-trip time of the newest heartbeat exchange \[ns\].
+    pub rtt_ns: u64,
+    /// Smallest round-trip time in the offset filter's window \[ns\].
+    pub rtt_min_ns: u64,
+    /// Estimated clock offset, peer CLOCK_MONOTONIC − local \[ns\].
+    pub clock_offset_ns: i64,
+    /// Inter-arrival jitter of the peer's stream (RFC 3550 estimator) \[ns\].
+    pub jitter_ns: u64,
+    /// Messages received from the peer (count).
+    pub rx_msgs: u64,
+    /// Messages the peer sent that never arrived, from sequence gaps (count).
+    pub lost_msgs: u64,
+    /// Loss over the last second, lost / (lost + received) \[1\].
+    pub loss_ratio: f64,
+    /// Messages refused as replayed or out of order (count).
+    pub rejected_replay: u64,
+    /// Messages refused as too old, or sent before the clocks were synced (count).
+    pub rejected_stale: u64,
+    /// Messages refused as malformed or implausible (count).
+    pub rejected_malformed: u64,
+    /// Joystick setpoints forwarded: sent (ground) or published into the
+    /// vehicle domain (vehicle) (count).
+    pub setpoints: u64,
+    /// One-way setpoint latency, ground production → vehicle publication,
+    /// through the offset estimate; p50 and p99 over the last second \[ns\]
+    /// (vehicle side only; 0 on the ground).
+    pub setpoint_latency_p50_ns: u64,
+    pub setpoint_latency_p99_ns: u64,
+}
+
+impl LinkState {
+    pub const GROUND: u8 = 0;
+    pub const VEHICLE: u8 = 1;
+}
+
 /// Fault bits of [`SupervisorState::faults`] and [`ServiceHealth::last_fault`].
 pub mod fault {
     pub const JOYSTICK_STALE: u32 = 1 << 0;
@@ -333,6 +394,8 @@ pub mod fault {
     pub const CRASH_LOOP: u32 = 1 << 9;
     pub const SUPERVISOR_STALE: u32 = 1 << 10;
     pub const DEVICE_STALE: u32 = 1 << 11;
+    /// The ground ↔ vehicle link's heartbeat is stale (WiFi lost).
+    pub const LINK_STALE: u32 = 1 << 12;
 }
 
 /// Per-service health: loop timing from the preallocated histogram and fault
@@ -415,7 +478,8 @@ macro_rules! for_each_sample_type {
             TrajectorySetpoint,
             AttitudeCommand,
             SupervisorState,
-            ServiceHealth
+            ServiceHealth,
+            LinkState
         }
     };
 }
@@ -459,6 +523,7 @@ mod tests {
                 AttitudeCommand::type_name(),
                 SupervisorState::type_name(),
                 ServiceHealth::type_name(),
+                LinkState::type_name(),
             ]
         };
         for (i, a) in names.iter().enumerate() {

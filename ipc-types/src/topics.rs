@@ -69,6 +69,7 @@ topics! {
     AttitudeCommand => ATTITUDE_COMMAND = "haptop/controller/attitude", buffer 2;
     SupervisorState => SUPERVISOR_STATE = "haptop/supervisor/state", buffer 2;
     ServiceHealth => SERVICE_HEALTH = "haptop/health", buffer 32, publishers MAX_HEALTH_PUBLISHERS;
+    LinkState => LINK_STATE = "haptop/link/state", buffer 2;
 }
 
 /// Which host a process belongs to.
@@ -104,6 +105,8 @@ pub mod svc {
     pub const TRAJECTORY: u32 = 3;
     pub const CONTROLLER: u32 = 4;
     pub const SIM: u32 = 5;
+    pub const GS_LINK: u32 = 6;
+    pub const UAV_LINK: u32 = 7;
 }
 
 /// Every managed process. Rates (justified in the services' READMEs):
@@ -111,7 +114,12 @@ pub mod svc {
 /// avoidance 100 Hz, so v_ob follows x_d between scans; trajectory and
 /// controller 200 Hz, 5× below the 1 kHz LL autopilot for time-scale
 /// separation and well above the position loop's ~1 Hz bandwidth.
-pub const SERVICES: [ServiceSpec; 6] = [
+///
+/// The two `link` processes (binaries `haptop-gs-link`, `haptop-uav-link`)
+/// bridge the ground and vehicle domains over Zenoh; their period is that of
+/// their `LinkState` output. They run SCHED_OTHER (`rt_priority` 0): Zenoh's
+/// runtime threads allocate and block, so no RT guarantee could be honest.
+pub const SERVICES: [ServiceSpec; 8] = [
     ServiceSpec {
         name: "haptic",
         side: Side::Ground,
@@ -153,6 +161,20 @@ pub const SERVICES: [ServiceSpec; 6] = [
         period_us: 1_000,
         rt_priority: 85,
         cpu: 1,
+    },
+    ServiceSpec {
+        name: "gs-link",
+        side: Side::Ground,
+        period_us: 20_000,
+        rt_priority: 0,
+        cpu: 1,
+    },
+    ServiceSpec {
+        name: "uav-link",
+        side: Side::Vehicle,
+        period_us: 20_000,
+        rt_priority: 0,
+        cpu: 0,
     },
 ];
 

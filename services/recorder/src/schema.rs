@@ -63,6 +63,24 @@ macro_rules! int_field {
 }
 int_field!(u8, u32, u64);
 
+impl JsonField for i64 {
+    #[inline]
+    fn write_json(&self, out: &mut String, _: &dyn Fn() -> String, _: &mut InfList) {
+        let _ = write!(out, "{self}");
+    }
+    fn read_json(
+        v: &Value,
+        path: &dyn Fn() -> String,
+        _: &Map<String, Value>,
+    ) -> Result<Self, String> {
+        v.as_i64()
+            .ok_or_else(|| format!("{}: expected a signed 64-bit integer, found {v}", path()))
+    }
+    fn schema(desc: &str) -> Value {
+        json!({"type": "integer", "minimum": i64::MIN, "maximum": i64::MAX, "description": desc})
+    }
+}
+
 fn write_float(
     x: f64,
     shortest: &dyn Fn(&mut String),
@@ -440,6 +458,28 @@ record_types! {
         last_fault: "fault bits of the last interval",
         rt_flags: "1 SCHED_FIFO, 2 mlockall, 4 pinned, 8 stopping on purpose",
         cpu_time_ns: "process CPU time [ns]",
+    };
+    LinkState, "Ground-vehicle link health as one side sees it, 50 Hz per side." {
+        t_ns: "CLOCK_MONOTONIC at production [ns]",
+        seq: "sequence number (per publisher)",
+        side: "0 ground, 1 vehicle",
+        peer_ok: "1 when the peer's heartbeat is fresh",
+        synced: "1 once the clock offset is estimated",
+        _pad: "padding",
+        last_rx_ns: "local time of the newest valid message from the peer [ns]",
+        rtt_ns: "newest round-trip time [ns]",
+        rtt_min_ns: "smallest round-trip time in the offset window [ns]",
+        clock_offset_ns: "peer clock minus local clock [ns]",
+        jitter_ns: "inter-arrival jitter, RFC 3550 [ns]",
+        rx_msgs: "messages received from the peer",
+        lost_msgs: "messages lost, from sequence gaps",
+        loss_ratio: "loss over the last second [1]",
+        rejected_replay: "messages refused as replayed or out of order",
+        rejected_stale: "messages refused as too old or unsynced",
+        rejected_malformed: "messages refused as malformed",
+        setpoints: "joystick setpoints forwarded",
+        setpoint_latency_p50_ns: "setpoint one-way latency p50 [ns]",
+        setpoint_latency_p99_ns: "setpoint one-way latency p99 [ns]",
     };
 }
 

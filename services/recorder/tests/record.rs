@@ -5,6 +5,7 @@
 mod common;
 
 use common::*;
+use ipc_types::ALL_TOPICS;
 use serde_json::Value;
 use std::collections::BTreeMap;
 
@@ -119,8 +120,14 @@ fn python_reads_every_channel_with_the_recorded_and_published_counts() {
     assert_eq!(seen, published, "python reader vs published");
     assert!(seen.values().all(|&n| n == 100));
     // every channel and schema is declared in the summary
-    assert_eq!(e["summary_channels"].as_array().unwrap().len(), 12);
-    assert_eq!(e["summary_schemas"].as_array().unwrap().len(), 12);
+    assert_eq!(
+        e["summary_channels"].as_array().unwrap().len(),
+        ALL_TOPICS.len()
+    );
+    assert_eq!(
+        e["summary_schemas"].as_array().unwrap().len(),
+        ALL_TOPICS.len()
+    );
     // NaN -> null and ±∞ -> null + _inf: 15 bad rounds (k % 7 == 3) with a
     // +∞ d_min and a -∞ thrust each
     assert_eq!(
@@ -132,7 +139,7 @@ fn python_reads_every_channel_with_the_recorded_and_published_counts() {
     // the printed table carries the same counts
     assert!(stdout.contains("haptop/laser/scan"), "{stdout}");
     assert!(
-        stdout.contains(&format!("{:<40} {:>10}", "total", 1200)),
+        stdout.contains(&format!("{:<40} {:>10}", "total", 100 * ALL_TOPICS.len())),
         "{stdout}"
     );
 
@@ -281,7 +288,11 @@ fn files_rotate_by_time_and_by_size_and_each_is_complete() {
             assert!(e["truncated"].is_null(), "{name}: {e}");
             assert_eq!(e["problems"], Value::Array(vec![]), "{e}");
             // self-contained: every schema and channel in every file
-            assert_eq!(e["summary_channels"].as_array().unwrap().len(), 12, "{e}");
+            assert_eq!(
+                e["summary_channels"].as_array().unwrap().len(),
+                ALL_TOPICS.len(),
+                "{e}"
+            );
             assert_eq!(e["counts"], e["summary_counts"], "{e}");
         }
         let seen = sum_counts(&py, "counts");

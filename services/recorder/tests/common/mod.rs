@@ -163,6 +163,7 @@ pub struct World {
     pub att: Pub<AttitudeCommand>,
     pub sup: Pub<SupervisorState>,
     pub health: Pub<ServiceHealth>,
+    pub link: Pub<LinkState>,
     pub node: IpcNode,
 }
 
@@ -182,6 +183,7 @@ impl World {
             att: Pub::new(&node).expect("pub"),
             sup: Pub::new(&node).expect("pub"),
             health: Pub::new(&node).expect("pub"),
+            link: Pub::new(&node).expect("pub"),
             node,
         }
     }
@@ -292,6 +294,16 @@ impl World {
                 ..Default::default()
             })
             .expect("pub");
+        self.link
+            .publish(&mut LinkState {
+                side: LinkState::VEHICLE,
+                peer_ok: 1,
+                rx_msgs: k,
+                clock_offset_ns: -(k as i64) * 1000,
+                loss_ratio: if bad { nan } else { 0.1 },
+                ..Default::default()
+            })
+            .expect("pub");
     }
 
     /// Samples published per topic name.
@@ -309,6 +321,7 @@ impl World {
             (ATTITUDE_COMMAND.name, self.att.sent()),
             (SUPERVISOR_STATE.name, self.sup.sent()),
             (SERVICE_HEALTH.name, self.health.sent()),
+            (LINK_STATE.name, self.link.sent()),
         ]
     }
 }
