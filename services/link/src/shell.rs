@@ -1,0 +1,882 @@
+//! The process shell of both link binaries: arguments, credentials, the
+//! iceoryx2 ports, the Zenoh session, and the bridge loop.
+//!
+//! **Threads.** Zenoh runs its own runtime threads; its subscriber callback
+//! stamps the arrival time, copies the payload into the bounded
+//! [`RxRing`] and wakes the bridge thread (the main thread), which owns
+//! every iceoryx2 port (they are not `Sync`). The bridge thread:
+//! - wakes on every arrival (condition variable) and handles it at once:
+//!   decode, guard, publish into this host's domain;
+//! - every [`POLL_PERIOD_NS`] (1 kHz, absolute deadlines) polls its
+//!   iceoryx2 inputs and sends what is new (a setpoint leaves within 1 ms
+//!   of its publication), sends the heartbeat at 50 Hz, publishes
+//!   `LinkState` at 50 Hz and `ServiceHealth` at 5 Hz;
+//! - on SIGTERM/SIGINT publishes a last health sample flagged
+//!   `ServiceHealth::STOPPING`, closes the Zenoh session (the peer learns
+//!   at once) and releases its ports.
+//!
+//! The link is SCHED_OTHER (`ipc_types::SERVICES`: Zenoh's threads
+//! allocate and block). The bridge's own code allocates nothing per
+//! message; Zenoh's `put` copies each payload into a buffer of its own.
+
+use crate::guard::{ReplayGuard, Verdict, FEEDBACK_MAX_AGE_NS, SETPOINT_MAX_AGE_NS};
+use crate::keys::{self, Role};
+use crate::map::decimate;
+use crate::monitor::{to_local, LinkMonitor, HEARTBEAT_PERIOD_NS};
+use crate::ring::{RxRing, RxSlot};
+use crate::streams::{down_all, up_all, validate_vehicle_id, Stream};
+use crate::wire::{self, Header, MapMsg, WireBuf, MAX_WIRE_BYTES};
+use crate::zconfig::{self, LinkEndpoint, Side};
+use haptop_runtime::health::LoopStats;
+use haptop_runtime::notify::Notifier;
+use haptop_runtime::periodic::Tick;
+use haptop_runtime::{checks, now_ns, open_node, shutdown, IpcNode, Pub, Sub, HEALTH_PERIOD_NS};
+use ipc_types::{
+    fault, svc, JoystickSetpoint, LinkState, ObstacleMap, ServiceHealth, SupervisorState,
+    TrajectorySetpoint, VehicleState,
+};
+use std::io::Read;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::time::Duration;
+use zenoh::qos::{CongestionControl, Reliability};
+use zenoh::Wait;
+
+/// Poll period of the iceoryx2 inputs \[ns\] (1 kHz).
+pub const POLL_PERIOD_NS: u64 = 1_000_000;
+/// Period of the `LinkState` output \[ns\] (50 Hz, `ipc_types::SERVICES`).
+pub const LINK_STATE_PERIOD_NS: u64 = 20_000_000;
+/// The ground sends a joystick setpoint only while it is at most this old
+/// \[ns\] (the supervisor's link-loss limit): an old sample from the topic's
+/// history is not news.
+pub const SETPOINT_SEND_MAX_AGE_NS: u64 = 50_000_000;
+/// Smallest interval between two vehicle-state messages \[ns\] (≤ 200 Hz).
+pub const STATE_MIN_INTERVAL_NS: u64 = 5_000_000;
+/// Smallest interval between two trajectory-setpoint or supervisor-state
+/// messages \[ns\] (≤ 250 Hz: every sample of the 200 Hz generator).
+pub const SETPOINT_MIN_INTERVAL_NS: u64 = 4_000_000;
+/// How often the Zenoh link list is checked and reported on change \[ns\].
+pub const LINK_REPORT_PERIOD_NS: u64 = 1_000_000_000;
+
+/// Arguments of `haptop-gs-link`.
+#[derive(clap::Parser, Debug, Clone)]
+#[command(
+    name = "haptop-gs-link",
+    about = "Ground end of the haptop WiFi link: JoystickSetpoint up, feedback down, over Zenoh (QUIC, mTLS, ACL)"
+)]
+pub struct GsArgs {
+    /// iceoryx2 domain (resource prefix) of the ground station.
+    #[arg(long, value_name = "PREFIX", default_value = ipc_types::DEFAULT_GROUND_PREFIX)]
+    pub domain: String,
+    /// Vehicle id: key expressions haptop/<ID>/…, certificate names haptop-gs-<ID>, haptop-uav-<ID>.
+    #[arg(long, value_name = "ID", default_value = "uav1")]
+    pub vehicle_id: String,
+    /// The vehicle link's endpoint (or an impairing proxy's), e.g. quic/192.168.1.20:7447.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: String,
+    /// Directory with ca.pem, gs.pem and gs.key (key mode 0600).
+    #[arg(long, value_name = "DIR")]
+    pub keys: PathBuf,
+}
+
+/// Arguments of `haptop-uav-link`.
+#[derive(clap::Parser, Debug, Clone)]
+#[command(
+    name = "haptop-uav-link",
+    about = "Vehicle end of the haptop WiFi link: JoystickSetpoint in (validated, replay-guarded), feedback out, over Zenoh (QUIC, mTLS, ACL)"
+)]
+pub struct UavArgs {
+    /// iceoryx2 domain (resource prefix) of the vehicle.
+    #[arg(long, value_name = "PREFIX", default_value = ipc_types::DEFAULT_VEHICLE_PREFIX)]
+    pub domain: String,
+    /// Vehicle id: key expressions haptop/<ID>/…, certificate names haptop-gs-<ID>, haptop-uav-<ID>.
+    #[arg(long, value_name = "ID", default_value = "uav1")]
+    pub vehicle_id: String,
+    /// Endpoint to listen on (UDP).
+    #[arg(long, value_name = "ENDPOINT", default_value = "quic/0.0.0.0:7447")]
+    pub listen: String,
+    /// Directory with ca.pem, uav.pem and uav.key (key mode 0600).
+    #[arg(long, value_name = "DIR")]
+    pub keys: PathBuf,
+}
+
+/// A random, non-zero per-process session id (getrandom(2)).
+pub fn random_session_id() -> u64 {
+    loop {
+        let mut b = [0u8; 8];
+        // SAFETY: `b` is a valid writable buffer of 8 bytes.
+        let n = unsafe { libc::getrandom(b.as_mut_ptr().cast(), b.len(), 0) };
+        let v = if n == 8 {
+            u64::from_le_bytes(b)
+        } else {
+            // getrandom unavailable: time and pid are unique enough per host
+            now_ns() ^ (u64::from(std::process::id()) << 40) ^ 0x9E37_79B9_7F4A_7C15
+        };
+        if v != 0 {
+            return v;
+        }
+    }
+}
+
+fn one_line_clap_error(bin: &str, e: &clap::Error) -> String {
+    let text = e.render().to_string();
+    let mut parts = Vec::new();
+    for l in text.lines() {
+        let l = l.trim();
+        if l.is_empty() || l.starts_with("Usage:") {
+            break;
+        }
+        parts.push(l.trim_start_matches("error:").trim().to_string());
+    }
+    format!("{bin}: {}", parts.join(" "))
+}
+
+fn parse_args<A: clap::Parser>(bin: &str) -> Result<A, ExitCode> {
+    match A::try_parse() {
+        Ok(a) => Ok(a),
+        Err(e) => {
+            use clap::error::ErrorKind;
+            if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion) {
+                let _ = e.print();
+                return Err(ExitCode::SUCCESS);
+            }
+            eprintln!("{}", one_line_clap_error(bin, &e));
+            Err(ExitCode::from(2))
+        }
+    }
+}
+
+/// `main` of `haptop-gs-link`.
+pub fn gs_main() -> ExitCode {
+    const BIN: &str = "haptop-gs-link";
+    let a = match parse_args::<GsArgs>(BIN) {
+        Ok(a) => a,
+        Err(c) => return c,
+    };
+    let setup = || -> Result<Setup, String> {
+        validate_vehicle_id(&a.vehicle_id)?;
+        let ep = zconfig::parse_endpoint(&a.connect)?;
+        let creds = keys::load(&a.keys, Role::Ground).map_err(|e| e.to_string())?;
+        let config = zconfig::session_config(Side::Ground, &a.vehicle_id, &ep, &creds, true)?;
+        Ok(Setup {
+            side: Side::Ground,
+            name: "gs-link",
+            service: svc::GS_LINK,
+            domain: a.domain.clone(),
+            vehicle_id: a.vehicle_id.clone(),
+            endpoint: ep,
+            config,
+        })
+    };
+    run(BIN, setup)
+}
+
+/// `main` of `haptop-uav-link`.
+pub fn uav_main() -> ExitCode {
+    const BIN: &str = "haptop-uav-link";
+    let a = match parse_args::<UavArgs>(BIN) {
+        Ok(a) => a,
+        Err(c) => return c,
+    };
+    let setup = || -> Result<Setup, String> {
+        validate_vehicle_id(&a.vehicle_id)?;
+        let ep = zconfig::parse_endpoint(&a.listen)?;
+        let creds = keys::load(&a.keys, Role::Vehicle).map_err(|e| e.to_string())?;
+        zconfig::check_listen_port(&ep)?;
+        let config = zconfig::session_config(Side::Vehicle, &a.vehicle_id, &ep, &creds, true)?;
+        Ok(Setup {
+            side: Side::Vehicle,
+            name: "uav-link",
+            service: svc::UAV_LINK,
+            domain: a.domain.clone(),
+            vehicle_id: a.vehicle_id.clone(),
+            endpoint: ep,
+            config,
+        })
+    };
+    run(BIN, setup)
+}
+
+struct Setup {
+    side: Side,
+    name: &'static str,
+    service: u32,
+    domain: String,
+    vehicle_id: String,
+    endpoint: LinkEndpoint,
+    config: zenoh::Config,
+}
+
+fn run(bin: &str, setup: impl FnOnce() -> Result<Setup, String>) -> ExitCode {
+    // Zenoh's own log, only when asked for (RUST_LOG=zenoh=debug, …)
+    zenoh::try_init_log_from_env();
+    let s = match setup() {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("{bin}: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    if let Err(e) = shutdown::install() {
+        eprintln!("{bin}: {e}");
+        return ExitCode::from(1);
+    }
+    let node = match open_node(s.name, &s.domain) {
+        Ok(n) => n,
+        Err(e) => {
+            eprintln!("{bin}: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    let r = bridge(bin, s, &node);
+    drop(node);
+    match r {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{bin}: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+/// What both sides share: the monitor, the Zenoh publishers, the outputs.
+struct Core {
+    bin: String,
+    monitor: LinkMonitor,
+    pubs: Vec<Option<zenoh::pubsub::Publisher<'static>>>,
+    seqs: [u64; Stream::ALL.len()],
+    buf: WireBuf,
+    link_pub: Pub<LinkState>,
+    link_state: LinkState,
+    send_errors: u64,
+}
+
+impl Core {
+    /// Sends one message on `s`: the next link sequence number of the
+    /// stream, the send time now, the body `enc` writes.
+    fn send(&mut self, s: Stream, enc: impl FnOnce(&Header, &mut WireBuf) -> usize) {
+        let i = stream_index(s);
+        let Some(p) = self.pubs[i].as_ref() else {
+            return;
+        };
+        self.seqs[i] += 1;
+        let h = Header {
+            kind: s.kind(),
+            session: self.monitor.session(),
+            seq: self.seqs[i],
+            send_ns: now_ns(),
+        };
+        let n = enc(&h, &mut self.buf).min(MAX_WIRE_BYTES);
+        if p.put(&self.buf[..n]).wait().is_err() {
+            self.send_errors += 1;
+        }
+    }
+
+    fn send_heartbeat(&mut self, s: Stream) {
+        let i = stream_index(s);
+        let Some(p) = self.pubs[i].as_ref() else {
+            return;
+        };
+        let (h, hb) = self.monitor.next_heartbeat(now_ns());
+        let n = wire::encode_heartbeat(&h, &hb, &mut self.buf);
+        if p.put(&self.buf[..n]).wait().is_err() {
+            self.send_errors += 1;
+        }
+    }
+
+    fn publish_link_state(&mut self, now: u64) {
+        self.monitor.fill(now, &mut self.link_state);
+        let _ = self.link_pub.publish(&mut self.link_state);
+    }
+
+    /// Heartbeat handling common to both sides.
+    fn on_heartbeat(&mut self, h: &Header, body: &[u8], rx_ns: u64) {
+        match wire::decode_heartbeat(body) {
+            Ok(hb) => {
+                self.monitor.on_heartbeat(h, &hb, rx_ns);
+            }
+            Err(_) => self.monitor.count_malformed(),
+        }
+    }
+}
+
+fn stream_index(s: Stream) -> usize {
+    Stream::ALL.iter().position(|x| *x == s).unwrap_or(0)
+}
+
+/// One side's iceoryx2 ports and per-side logic.
+trait SideIo {
+    /// Poll this host's inputs and send what is new (every 1 ms).
+    fn on_tick(&mut self, core: &mut Core, now: u64);
+    /// A message from the peer on stream `s` whose header decoded as `h`.
+    fn on_message(&mut self, core: &mut Core, s: Stream, h: &Header, body: &[u8], rx_ns: u64);
+}
+
+fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
+    let e = |e: haptop_runtime::Error| e.to_string();
+    let side_state = match s.side {
+        Side::Ground => LinkState::GROUND,
+        Side::Vehicle => LinkState::VEHICLE,
+    };
+    let session_id = random_session_id();
+    let mut health_pub = Pub::<ServiceHealth>::new(node)
+        .map_err(|err| eprintln!("{bin}: no health samples: {err}"))
+        .ok();
+    let link_pub = Pub::<LinkState>::new(node).map_err(e)?;
+    let mut io: Box<dyn SideIo> = match s.side {
+        Side::Ground => Box::new(Ground::new(node)?),
+        Side::Vehicle => Box::new(Vehicle::new(node)?),
+    };
+
+    let session = zenoh::open(s.config).wait().map_err(|err| {
+        format!(
+            "cannot open the Zenoh session on {}: {err}",
+            s.endpoint.endpoint
+        )
+    })?;
+    let ring = Arc::new(RxRing::new());
+    let (sub_key, mine): (String, &[Stream]) = match s.side {
+        Side::Ground => (
+            down_all(&s.vehicle_id),
+            &[Stream::UpSetpoint, Stream::UpHeartbeat],
+        ),
+        Side::Vehicle => (
+            up_all(&s.vehicle_id),
+            &[
+                Stream::DownHeartbeat,
+                Stream::DownVehicleState,
+                Stream::DownTrajectory,
+                Stream::DownSupervisor,
+                Stream::DownMap,
+            ],
+        ),
+    };
+    let sub = {
+        let ring = ring.clone();
+        let vid = s.vehicle_id.clone();
+        session
+            .declare_subscriber(sub_key.clone())
+            .callback(move |sample| {
+                let rx = now_ns();
+                let stream = Stream::from_key(&vid, sample.key_expr().as_str())
+                    .map(|st| stream_index(st) as u8)
+                    .unwrap_or(u8::MAX);
+                let p = sample.payload();
+                ring.push_with(stream, rx, p.len(), |buf| {
+                    let mut r = p.reader();
+                    let mut n = 0;
+                    while n < buf.len() {
+                        match r.read(&mut buf[n..]) {
+                            Ok(0) | Err(_) => break,
+                            Ok(k) => n += k,
+                        }
+                    }
+                    n
+                });
+            })
+            .wait()
+            .map_err(|err| format!("cannot subscribe {sub_key}: {err}"))?
+    };
+    let mut pubs: Vec<Option<zenoh::pubsub::Publisher<'static>>> =
+        (0..Stream::ALL.len()).map(|_| None).collect();
+    for st in mine {
+        let p = session
+            .declare_publisher(st.key(&s.vehicle_id))
+            .congestion_control(CongestionControl::Drop)
+            .priority(st.priority())
+            .express(true)
+            .reliability(Reliability::BestEffort)
+            .wait()
+            .map_err(|err| {
+                format!(
+                    "cannot declare the publisher of {}: {err}",
+                    st.key(&s.vehicle_id)
+                )
+            })?;
+        pubs[stream_index(*st)] = Some(p);
+    }
+    let hb_stream = match s.side {
+        Side::Ground => Stream::UpHeartbeat,
+        Side::Vehicle => Stream::DownHeartbeat,
+    };
+    let mut core = Core {
+        bin: bin.to_string(),
+        monitor: LinkMonitor::new(side_state, session_id),
+        pubs,
+        seqs: [0; Stream::ALL.len()],
+        buf: [0; MAX_WIRE_BYTES],
+        link_pub,
+        link_state: LinkState::zeroed(),
+        send_errors: 0,
+    };
+    eprintln!(
+        "{bin}: {} {} (vehicle {}, domain {:?}, session {session_id:016x})",
+        match s.side {
+            Side::Ground => "connecting to",
+            Side::Vehicle => "listening on",
+        },
+        s.endpoint.endpoint,
+        s.vehicle_id,
+        s.domain
+    );
+
+    // the loop
+    let start = now_ns();
+    let mut stats = LoopStats::new(s.service, 0, start);
+    let mut health = ServiceHealth::zeroed();
+    let mut notifier = Notifier::from_env(s.name, start);
+    let mut next_tick = start + POLL_PERIOD_NS;
+    let mut next_hb = start;
+    let mut next_ls = start + LINK_STATE_PERIOD_NS;
+    let mut next_health = start + HEALTH_PERIOD_NS;
+    let mut next_report = start + LINK_REPORT_PERIOD_NS / 4;
+    let mut reported_links = String::new();
+    let mut slot = RxSlot::default();
+    while !shutdown::shutdown_requested() {
+        while ring.pop(&mut slot) {
+            handle(&mut *io, &mut core, &slot);
+        }
+        let now = now_ns();
+        if now >= next_tick {
+            let missed = (now - next_tick) / POLL_PERIOD_NS;
+            let deadline = next_tick + missed * POLL_PERIOD_NS;
+            let tick = Tick {
+                deadline_ns: deadline,
+                wake_ns: now,
+                wake_latency_ns: now - deadline,
+                missed,
+            };
+            io.on_tick(&mut core, now);
+            if now >= next_hb {
+                core.send_heartbeat(hb_stream);
+                next_hb = advance(next_hb, HEARTBEAT_PERIOD_NS, now);
+            }
+            if now >= next_ls {
+                core.publish_link_state(now);
+                next_ls = advance(next_ls, LINK_STATE_PERIOD_NS, now);
+            }
+            if now >= next_health {
+                stats.fill(&mut health, now);
+                if let Some(p) = health_pub.as_mut() {
+                    let _ = p.publish(&mut health);
+                }
+                stats.end_interval();
+                next_health = advance(next_health, HEALTH_PERIOD_NS, now);
+            }
+            if now >= next_report {
+                report_links(&core.bin, &session, &mut reported_links);
+                next_report = advance(next_report, LINK_REPORT_PERIOD_NS, now);
+            }
+            notifier.tick(now);
+            stats.record_faults(if core.monitor.peer_ok(now) {
+                0
+            } else {
+                fault::LINK_STALE
+            });
+            stats.record(&tick, now_ns().saturating_sub(now));
+            next_tick = deadline + POLL_PERIOD_NS;
+        }
+        let now = now_ns();
+        if next_tick > now {
+            ring.wait(Duration::from_nanos(next_tick - now));
+        }
+    }
+
+    // deliberate stop
+    let now = now_ns();
+    stats.fill(&mut health, now);
+    health.rt_flags |= ServiceHealth::STOPPING;
+    if let Some(p) = health_pub.as_mut() {
+        let _ = p.publish(&mut health);
+    }
+    let (rx, lost, replay, stale, malformed, setpoints) = core.monitor.counters();
+    eprintln!(
+        "{bin}: stopping: received {rx}, lost {lost}, refused {replay} replayed / {stale} stale / {malformed} malformed, setpoints {setpoints}, rx ring overwrites {}, send errors {}",
+        ring.overwritten(),
+        core.send_errors
+    );
+    drop(sub);
+    core.pubs.clear();
+    let _ = session.close().wait();
+    drop(io);
+    drop(core);
+    drop(health_pub);
+    Ok(())
+}
+
+fn advance(next: u64, period: u64, now: u64) -> u64 {
+    let mut n = next + period;
+    if n <= now {
+        n = now + period;
+    }
+    n
+}
+
+/// Prints the session's Zenoh links when they change (connection,
+/// reconnection): which is reliable/streamed and which is the best-effort
+/// QUIC datagram companion.
+fn report_links(bin: &str, session: &zenoh::Session, last: &mut String) {
+    let links = session.info().links().wait();
+    let mut parts: Vec<String> = links
+        .map(|l: zenoh::session::Link| {
+            format!(
+                "{} -> {} [{}, {}, mtu {}, peer {}]",
+                l.src(),
+                l.dst(),
+                match l.reliability() {
+                    Some(Reliability::BestEffort) => "best-effort",
+                    Some(Reliability::Reliable) => "reliable",
+                    None => "unknown reliability",
+                },
+                if l.is_streamed() {
+                    "QUIC streams"
+                } else {
+                    "QUIC datagrams"
+                },
+                l.mtu(),
+                l.auth_identifier().unwrap_or("?"),
+            )
+        })
+        .collect();
+    parts.sort();
+    let now = if parts.is_empty() {
+        "no peer".to_string()
+    } else {
+        parts.join("; ")
+    };
+    if *last != now {
+        eprintln!("{bin}: links: {now}");
+        *last = now;
+    }
+}
+
+fn handle(io: &mut dyn SideIo, core: &mut Core, slot: &RxSlot) {
+    let Some(&s) = Stream::ALL.get(slot.stream as usize) else {
+        core.monitor.count_malformed();
+        return;
+    };
+    let Some(bytes) = slot.payload() else {
+        core.monitor.count_malformed();
+        return;
+    };
+    match wire::decode_header_of(bytes, s.kind()) {
+        Ok((h, body)) => {
+            core.monitor.on_rx(&h, slot.rx_ns);
+            io.on_message(core, s, &h, body, slot.rx_ns);
+        }
+        Err(_) => core.monitor.count_malformed(),
+    }
+}
+
+/// Counts a verdict; returns the sample's local production time when
+/// accepted.
+fn judge(core: &mut Core, v: Verdict, rx_ns: u64) -> Option<u64> {
+    match v {
+        Verdict::Accept {
+            sample_local_ns, ..
+        } => {
+            core.monitor.on_accepted(rx_ns);
+            Some(sample_local_ns)
+        }
+        Verdict::Replay => {
+            core.monitor.count_replay();
+            None
+        }
+        Verdict::Stale => {
+            core.monitor.count_stale();
+            None
+        }
+    }
+}
+
+// ------------------------------------------------------------- vehicle
+
+struct Vehicle {
+    setpoint_pub: Pub<JoystickSetpoint>,
+    guard: ReplayGuard,
+    state: Sub<VehicleState>,
+    traj: Sub<TrajectorySetpoint>,
+    sup: Sub<SupervisorState>,
+    map: Sub<ObstacleMap>,
+    pending: [bool; 4],
+    last_sent_ns: [u64; 4],
+    map_msg: Box<MapMsg>,
+}
+
+impl Vehicle {
+    fn new(node: &IpcNode) -> Result<Self, String> {
+        let e = |e: haptop_runtime::Error| e.to_string();
+        Ok(Self {
+            setpoint_pub: Pub::new(node).map_err(e)?,
+            guard: ReplayGuard::new(SETPOINT_MAX_AGE_NS),
+            state: Sub::new(node).map_err(e)?,
+            traj: Sub::new(node).map_err(e)?,
+            sup: Sub::new(node).map_err(e)?,
+            map: Sub::new(node).map_err(e)?,
+            pending: [false; 4],
+            last_sent_ns: [0; 4],
+            map_msg: Box::default(),
+        })
+    }
+}
+
+fn fresh_to_send(t_ns: u64, now: u64) -> bool {
+    t_ns != 0
+        && t_ns <= now + crate::guard::FUTURE_TOLERANCE_NS
+        && now.saturating_sub(t_ns) <= FEEDBACK_MAX_AGE_NS
+}
+
+impl SideIo for Vehicle {
+    fn on_tick(&mut self, core: &mut Core, now: u64) {
+        const STATE: usize = 0;
+        const TRAJ: usize = 1;
+        const SUP: usize = 2;
+        const MAP: usize = 3;
+        self.pending[STATE] |= self.state.poll().unwrap_or(false);
+        self.pending[TRAJ] |= self.traj.poll().unwrap_or(false);
+        self.pending[SUP] |= self.sup.poll().unwrap_or(false);
+        self.pending[MAP] |= self.map.poll().unwrap_or(false);
+
+        let due = |last: u64, min: u64| now.saturating_sub(last) >= min;
+        if self.pending[STATE] && due(self.last_sent_ns[STATE], STATE_MIN_INTERVAL_NS) {
+            self.pending[STATE] = false;
+            if let Some(v) = self
+                .state
+                .latest()
+                .copied()
+                .filter(|v| fresh_to_send(v.t_ns, now))
+            {
+                core.send(Stream::DownVehicleState, |h, b| {
+                    wire::encode_vehicle_state(h, &v, b)
+                });
+                self.last_sent_ns[STATE] = now;
+            }
+        }
+        if self.pending[TRAJ] && due(self.last_sent_ns[TRAJ], SETPOINT_MIN_INTERVAL_NS) {
+            self.pending[TRAJ] = false;
+            if let Some(t) = self
+                .traj
+                .latest()
+                .copied()
+                .filter(|t| fresh_to_send(t.t_ns, now))
+            {
+                core.send(Stream::DownTrajectory, |h, b| {
+                    wire::encode_trajectory(h, &t, b)
+                });
+                self.last_sent_ns[TRAJ] = now;
+            }
+        }
+        if self.pending[SUP] && due(self.last_sent_ns[SUP], SETPOINT_MIN_INTERVAL_NS) {
+            self.pending[SUP] = false;
+            if let Some(m) = self
+                .sup
+                .latest()
+                .copied()
+                .filter(|m| fresh_to_send(m.t_ns, now))
+            {
+                core.send(Stream::DownSupervisor, |h, b| {
+                    wire::encode_supervisor(h, &m, b)
+                });
+                self.last_sent_ns[SUP] = now;
+            }
+        }
+        if self.pending[MAP] {
+            self.pending[MAP] = false;
+            // render range around the vehicle (else around x_d)
+            let base = self
+                .state
+                .latest()
+                .map(|v| [v.x_m[0], v.x_m[1]])
+                .or_else(|| self.traj.latest().map(|t| [t.x_d_m[0], t.x_d_m[1]]))
+                .filter(|b| b[0].is_finite() && b[1].is_finite());
+            if let (Some(base), Some(m)) = (base, self.map.latest()) {
+                if fresh_to_send(m.t_ns, now) {
+                    decimate(m, base, &mut self.map_msg);
+                    let msg = &*self.map_msg;
+                    core.send(Stream::DownMap, |h, b| wire::encode_map(h, msg, b));
+                    self.last_sent_ns[MAP] = now;
+                }
+            }
+        }
+    }
+
+    fn on_message(&mut self, core: &mut Core, s: Stream, h: &Header, body: &[u8], rx_ns: u64) {
+        match s {
+            Stream::UpHeartbeat => core.on_heartbeat(h, body, rx_ns),
+            Stream::UpSetpoint => {
+                let mut sp = match wire::decode_setpoint(body) {
+                    Ok(sp) if checks::joystick_setpoint_ok(&sp) => sp,
+                    _ => {
+                        core.monitor.count_malformed();
+                        return;
+                    }
+                };
+                let now = now_ns();
+                let off = core.monitor.offset_for(h.session, now);
+                let v = self.guard.check(h, sp.t_ns, now, off);
+                if let Some(t_local) = judge(core, v, rx_ns) {
+                    // the ground's production time in this host's clock:
+                    // the supervisor's age check sees the true age
+                    sp.t_ns = t_local;
+                    if self.setpoint_pub.publish_stamped(&mut sp).is_ok() {
+                        let done = now_ns();
+                        core.monitor.count_setpoint();
+                        core.monitor
+                            .record_latency(done, done.saturating_sub(t_local));
+                    }
+                }
+            }
+            _ => core.monitor.count_malformed(),
+        }
+    }
+}
+
+// -------------------------------------------------------------- ground
+
+struct Ground {
+    setpoint: Sub<JoystickSetpoint>,
+    last_sent_t_ns: u64,
+    state_pub: Pub<VehicleState>,
+    traj_pub: Pub<TrajectorySetpoint>,
+    sup_pub: Pub<SupervisorState>,
+    map_pub: Pub<ObstacleMap>,
+    guards: [ReplayGuard; 4],
+    map_msg: Box<MapMsg>,
+    map_out: Box<ObstacleMap>,
+}
+
+impl Ground {
+    fn new(node: &IpcNode) -> Result<Self, String> {
+        let e = |e: haptop_runtime::Error| e.to_string();
+        Ok(Self {
+            setpoint: Sub::new(node).map_err(e)?,
+            last_sent_t_ns: 0,
+            state_pub: Pub::new(node).map_err(e)?,
+            traj_pub: Pub::new(node).map_err(e)?,
+            sup_pub: Pub::new(node).map_err(e)?,
+            map_pub: Pub::new(node).map_err(e)?,
+            guards: [ReplayGuard::new(FEEDBACK_MAX_AGE_NS); 4],
+            map_msg: Box::default(),
+            map_out: Box::new(ObstacleMap::zeroed()),
+        })
+    }
+}
+
+/// A non-zero stamp of the peer's clock in the local clock (0 stays 0).
+fn map_stamp(t_peer: u64, offset: i64) -> u64 {
+    if t_peer == 0 {
+        0
+    } else {
+        to_local(t_peer, offset)
+    }
+}
+
+impl SideIo for Ground {
+    fn on_tick(&mut self, core: &mut Core, now: u64) {
+        let last = &mut self.last_sent_t_ns;
+        let _ = self.setpoint.poll_each(|s| {
+            let fresh = s.t_ns > *last
+                && s.t_ns <= now + crate::guard::FUTURE_TOLERANCE_NS
+                && now.saturating_sub(s.t_ns) <= SETPOINT_SEND_MAX_AGE_NS;
+            if fresh && checks::joystick_setpoint_ok(s) {
+                *last = s.t_ns;
+                core.send(Stream::UpSetpoint, |h, b| wire::encode_setpoint(h, s, b));
+                core.monitor.count_setpoint();
+            }
+        });
+    }
+
+    fn on_message(&mut self, core: &mut Core, s: Stream, h: &Header, body: &[u8], rx_ns: u64) {
+        let now = now_ns();
+        let off = core.monitor.offset_for(h.session, now);
+        match s {
+            Stream::DownHeartbeat => core.on_heartbeat(h, body, rx_ns),
+            Stream::DownVehicleState => {
+                let mut v = match wire::decode_vehicle_state(body) {
+                    Ok(v) if checks::vehicle_state_ok(&v) => v,
+                    _ => return core.monitor.count_malformed(),
+                };
+                let verdict = self.guards[0].check(h, v.t_ns, now, off);
+                if let Some(t) = judge(core, verdict, rx_ns) {
+                    v.t_ns = t;
+                    let _ = self.state_pub.publish_stamped(&mut v);
+                }
+            }
+            Stream::DownTrajectory => {
+                let mut t = match wire::decode_trajectory(body) {
+                    Ok(t) if checks::trajectory_setpoint_ok(&t) => t,
+                    _ => return core.monitor.count_malformed(),
+                };
+                let verdict = self.guards[1].check(h, t.t_ns, now, off);
+                if let (Some(tl), Some(o)) = (judge(core, verdict, rx_ns), off) {
+                    t.t_ns = tl;
+                    t.scan_t_ns = map_stamp(t.scan_t_ns, o);
+                    let _ = self.traj_pub.publish_stamped(&mut t);
+                }
+            }
+            Stream::DownSupervisor => {
+                let mut m = match wire::decode_supervisor(body) {
+                    Ok(m) => m,
+                    Err(_) => return core.monitor.count_malformed(),
+                };
+                let verdict = self.guards[2].check(h, m.t_ns, now, off);
+                if let (Some(tl), Some(o)) = (judge(core, verdict, rx_ns), off) {
+                    m.t_ns = tl;
+                    m.mode_since_ns = map_stamp(m.mode_since_ns, o);
+                    let _ = self.sup_pub.publish_stamped(&mut m);
+                }
+            }
+            Stream::DownMap => {
+                if wire::decode_map_into(body, &mut self.map_msg).is_err() {
+                    return core.monitor.count_malformed();
+                }
+                let verdict = self.guards[3].check(h, self.map_msg.t_ns, now, off);
+                if let (Some(tl), Some(o)) = (judge(core, verdict, rx_ns), off) {
+                    crate::map::expand(&self.map_msg, &mut self.map_out);
+                    self.map_out.t_ns = tl;
+                    self.map_out.scan_t_ns = map_stamp(self.map_out.scan_t_ns, o);
+                    let _ = self.map_pub.publish_stamped(&mut self.map_out);
+                }
+            }
+            _ => core.monitor.count_malformed(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[test]
+    fn session_ids_are_random_and_non_zero() {
+        let a = random_session_id();
+        let b = random_session_id();
+        assert_ne!(a, 0);
+        assert_ne!(a, b);
+    }
+
+    #[test]
+    fn arguments_and_defaults() {
+        let g = GsArgs::try_parse_from([
+            "haptop-gs-link",
+            "--connect",
+            "quic/127.0.0.1:7447",
+            "--keys",
+            "/k",
+        ])
+        .unwrap();
+        assert_eq!(g.domain, ipc_types::DEFAULT_GROUND_PREFIX);
+        assert_eq!(g.vehicle_id, "uav1");
+        let u = UavArgs::try_parse_from(["haptop-uav-link", "--keys", "/k"]).unwrap();
+        assert_eq!(u.domain, ipc_types::DEFAULT_VEHICLE_PREFIX);
+        assert_eq!(u.listen, "quic/0.0.0.0:7447");
+        // there is no unauthenticated mode
+        assert!(UavArgs::try_parse_from(["x", "--keys", "/k", "--insecure-no-tls"]).is_err());
+        let e = GsArgs::try_parse_from(["haptop-gs-link", "--keys", "/k"]).unwrap_err();
+        let line = one_line_clap_error("haptop-gs-link", &e);
+        assert!(!line.contains('\n'));
+        assert!(line.contains("--connect"), "{line}");
+    }
+}
