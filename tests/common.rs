@@ -24,6 +24,11 @@ pub fn bin_dir() -> &'static Path {
             .and_then(|d| d.parent())
             .expect("target dir")
             .to_path_buf();
+        // HAPTOP_E2E_PREBUILT=1: test the binaries already in the target
+        // directory (built by hand, e.g. `cargo build --release --bins -p …`).
+        if std::env::var_os("HAPTOP_E2E_PREBUILT").is_some_and(|v| v == "1") {
+            return dir;
+        }
         let release = dir.file_name().is_some_and(|n| n == "release");
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let manifest = Path::new(env!("CARGO_MANIFEST_DIR")).join("../Cargo.toml");
@@ -64,6 +69,12 @@ impl Flight {
             out,
             domain: format!("hte2e_{tag}_{}_", std::process::id()),
         }
+    }
+
+    /// The ground station's domain when the flight runs with `--link`
+    /// (`haptop sim` derives it from the vehicle's).
+    pub fn ground_domain(&self) -> String {
+        format!("{}gs_", self.domain)
     }
 
     /// `haptop sim SCENARIO --out … --vehicle-domain …` as a child.
@@ -137,6 +148,8 @@ impl Drop for Flight {
             }
         }
         let _ = haptop_runtime::remove_all_resources(&self.domain);
+        // the ground station's own domain of a flight with the link
+        let _ = haptop_runtime::remove_all_resources(&self.ground_domain());
     }
 }
 
@@ -199,4 +212,124 @@ pub fn file_flight_lock() -> std::fs::File {
     let rc = unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX) };
     assert_eq!(rc, 0, "flock /tmp/haptop-flight.lock failed");
     f
+}
+
+// --- A finished flight as the supervisor recorded it (events.json,
+// supervisor_trace.csv, summary.json), for the fault tests.
+
+pub const MS: u64 = 1_000_000;
+
+pub fn mono_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes the timespec it is given.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+pub fn signal(pid: u32, sig: i32) {
+    // SAFETY: kill(2) on a pid of this test's flight.
+    unsafe { libc::kill(pid as i32, sig) };
+}
+
+pub struct Run {
+    pub events: Vec<serde_json::Value>,
+    pub summary: serde_json::Value,
+    /// (t_ns, x, x_d, mode)
+    pub trace: Vec<(u64, [f64; 3], [f64; 3], u8)>,
+    pub stderr: String,
+}
+
+pub fn finish(f: &Flight, child: std::process::Child) -> Run {
+    finish_within(f, child, Duration::from_secs(60))
+}
+
+pub fn finish_within(f: &Flight, mut child: std::process::Child, limit: Duration) -> Run {
+    let st = wait_timeout(&mut child, limit).expect("flight timed out");
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(
+        f.out.join("events.json").is_file(),
+        "no events.json ({st}):\n{stderr}"
+    );
+    let ev = f.json("events.json");
+    let trace = std::fs::read_to_string(f.out.join("supervisor_trace.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let v: Vec<&str> = l.split(',').collect();
+            let n = |i: usize| v[i].parse::<f64>().unwrap_or(f64::NAN);
+            (
+                v[0].parse().unwrap(),
+                [n(1), n(2), n(3)],
+                [n(4), n(5), n(6)],
+                v[7].parse().unwrap(),
+            )
+        })
+        .collect();
+    Run {
+        events: ev["events"].as_array().cloned().unwrap_or_default(),
+        summary: f.json("summary.json"),
+        trace,
+        stderr,
+    }
+}
+
+impl Run {
+    pub fn first(&self, kind: &str, service: &str, after_ns: u64) -> Option<&serde_json::Value> {
+        self.events.iter().find(|e| {
+            e["kind"] == kind && e["service"] == service && e["t_ns"].as_u64().unwrap() >= after_ns
+        })
+    }
+    pub fn mode_event(&self, mode: &str, after_ns: u64) -> Option<&serde_json::Value> {
+        self.events.iter().find(|e| {
+            e["kind"] == "mode" && e["mode"] == mode && e["t_ns"].as_u64().unwrap() >= after_ns
+        })
+    }
+    /// Max |x − x_d| in [a, b].
+    pub fn max_tracking(&self, a: u64, b: u64) -> f64 {
+        self.trace
+            .iter()
+            .filter(|r| r.0 >= a && r.0 <= b && r.2[0].is_finite())
+            .map(|r| dist(r.1, r.2))
+            .fold(0.0, f64::max)
+    }
+    /// Max |x(t) − x(a)| in [a, b].
+    pub fn max_displacement(&self, a: u64, b: u64) -> f64 {
+        let Some(x0) = self.trace.iter().find(|r| r.0 >= a).map(|r| r.1) else {
+            return f64::NAN;
+        };
+        self.trace
+            .iter()
+            .filter(|r| r.0 >= a && r.0 <= b)
+            .map(|r| dist(r.1, x0))
+            .fold(0.0, f64::max)
+    }
+    pub fn collision(&self) -> bool {
+        self.summary["collision"] == true
+    }
+}
+
+pub fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+pub fn pid_of(f: &Flight, name: &str) -> u32 {
+    f.wait_for_pids(Duration::from_secs(30))
+        .into_iter()
+        .find(|(n, _)| n == name)
+        .unwrap_or_else(|| panic!("no {name} in pids.json"))
+        .1
+}
+
+/// Sleeps until `t` after `t0`.
+pub fn at(t0: Instant, s: f64) {
+    let due = t0 + Duration::from_secs_f64(s);
+    let now = Instant::now();
+    if due > now {
+        std::thread::sleep(due - now);
+    }
 }

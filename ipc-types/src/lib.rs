@@ -335,8 +335,9 @@ pub struct LinkState {
     pub seq: u64,
     /// [`LinkState::GROUND`] or [`LinkState::VEHICLE`].
     pub side: u8,
-    /// 1 when the peer's heartbeat is fresh (it arrived within the link's
-    /// heartbeat age limit).
+    /// 1 when the peer is heard: a valid heartbeat or an accepted data
+    /// message within the link's age limit (100 ms; heartbeats alone, at
+    /// 50 Hz, would read as lost every few minutes at 10 % loss).
     pub peer_ok: u8,
     /// 1 once the clock offset to the peer has been estimated (setpoints
     /// are refused before).

@@ -39,6 +39,13 @@ pub struct BenchArgs {
     /// IPC round trips per sample type and transport [round trips].
     #[arg(long, default_value_t = 3000)]
     pub round_trips: u64,
+    /// Measure the joystick setpoint's latency across the WiFi link (both
+    /// ends on loopback) against a plain UDP round trip of the same size.
+    #[arg(long)]
+    pub link: bool,
+    /// Setpoints sent across the link, at 1 kHz [setpoints].
+    #[arg(long, default_value_t = 5000)]
+    pub link_setpoints: u64,
 }
 
 /// One compute row.
@@ -256,6 +263,23 @@ pub fn ipc_ratios(rows: &[serde_json::Value]) -> Vec<IpcRatio> {
 pub fn run(a: BenchArgs) -> Result<ExitCode> {
     if a.steps == 0 || a.callgrind_steps == 0 || a.round_trips == 0 {
         bail!("--steps, --callgrind-steps and --round-trips must be > 0");
+    }
+    if a.link {
+        if a.link_setpoints == 0 {
+            bail!("--link-setpoints must be > 0");
+        }
+        let bin_dir = crate::launch::binary_dir(&["gs-link", "uav-link"], true)?;
+        let b = crate::linkbench::run(&bin_dir, a.link_setpoints)?;
+        if a.json {
+            println!("{}", serde_json::to_string_pretty(&b)?);
+        } else {
+            crate::linkbench::print(&b);
+        }
+        return Ok(if b.setpoints_received > 0 {
+            ExitCode::SUCCESS
+        } else {
+            ExitCode::from(1)
+        });
     }
     if a.ipc {
         let dir = tool_dir()?;

@@ -45,11 +45,16 @@ pub struct Limits {
     pub stall_gap_ns: u64,
     /// See `limits::CPU_STALL_MAX_NS`.
     pub cpu_stall_max_ns: u64,
-    /// CPU each process is pinned to (`ipc_types::SERVICES`).
+    /// CPU each process is pinned to (`ipc_types::SERVICES`); [`UNPINNED`]
+    /// for a SCHED_OTHER process, which the scheduler moves to whichever CPU
+    /// runs: its output proves nothing about a given CPU.
     pub cpus: [usize; N],
     /// Whether a laser stream is expected at all.
     pub laser_expected: bool,
 }
+
+/// `Limits::cpus` of a process that is not pinned.
+pub const UNPINNED: usize = usize::MAX;
 
 impl Default for Limits {
     fn default() -> Self {
@@ -61,7 +66,7 @@ impl Default for Limits {
             check_period_ns: limits::CHECK_PERIOD_NS,
             stall_gap_ns: limits::STALL_GAP_NS,
             cpu_stall_max_ns: limits::CPU_STALL_MAX_NS,
-            cpus: ipc_types::SERVICES.map(|s| s.cpu),
+            cpus: ipc_types::SERVICES.map(|s| if s.rt_priority == 0 { UNPINNED } else { s.cpu }),
             laser_expected: true,
         }
     }
@@ -103,6 +108,10 @@ pub struct Obs {
     pub joy: [Option<Joy>; 4],
     pub laser_t_ns: Option<u64>,
     pub vehicle_t_ns: Option<u64>,
+    /// The vehicle end of the WiFi link: whether its peer's heartbeat is
+    /// fresh (`LinkState::peer_ok`); `None` when the flight has no link or
+    /// no link-health sample was seen yet.
+    pub link_peer_ok: Option<bool>,
 }
 
 /// What the supervisor must do to a process.
@@ -433,6 +442,15 @@ impl Failsafe {
         if stale(self.vehicle_v, self.limits.vehicle_max_age_ns) {
             faults |= fault::VEHICLE_STALE;
         }
+        // The link's own view (its peer's heartbeats): reported, to say why
+        // a joystick stream went stale. It does not decide by itself: the
+        // link measures it on the wall clock, so a host freeze longer than
+        // its heartbeat limit would read as lost WiFi, while the joystick's
+        // age (its production time mapped through the link's clock offset:
+        // application-level freshness) is judged here with stalls removed.
+        if o.link_peer_ok == Some(false) {
+            faults |= fault::LINK_STALE;
+        }
 
         // Processes.
         let mut actions = [Action::None; N];
@@ -510,15 +528,16 @@ impl Failsafe {
     /// whole core proves nothing.
     fn cpu_ran(&self, i: usize, vnow: u64, window: u64) -> bool {
         let cpu = self.limits.cpus[i];
-        (0..N).any(|j| {
-            j != i
-                && self.limits.cpus[j] == cpu
-                && matches!(
-                    self.procs[j].state,
-                    ProcState::Up | ProcState::Starting { .. }
-                )
-                && vnow.saturating_sub(self.procs[j].last_alive_v) < window
-        })
+        cpu != UNPINNED
+            && (0..N).any(|j| {
+                j != i
+                    && self.limits.cpus[j] == cpu
+                    && matches!(
+                        self.procs[j].state,
+                        ProcState::Up | ProcState::Starting { .. }
+                    )
+                    && vnow.saturating_sub(self.procs[j].last_alive_v) < window
+            })
     }
 
     fn step_proc(
@@ -711,6 +730,8 @@ mod tests {
         in_sphere: bool,
         device_ok: bool,
         laser_on: bool,
+        /// The vehicle link's view of its peer (`None`: no link sample).
+        link_ok: Option<bool>,
         events: Vec<Event>,
         restarts: [u32; N],
         kills: [u32; N],
@@ -733,6 +754,7 @@ mod tests {
                 in_sphere: true,
                 device_ok: true,
                 laser_on: true,
+                link_ok: None,
                 events: Vec::new(),
                 restarts: [0; N],
                 kills: [0; N],
@@ -771,6 +793,7 @@ mod tests {
             if self.running[SIM] {
                 o.vehicle_t_ns = Some(self.now);
             }
+            o.link_peer_ok = self.link_ok;
             o
         }
         /// Advances by `dt` and runs one check; applies the actions.
@@ -880,6 +903,43 @@ mod tests {
         assert_eq!(ev[1].2, Mode::SafeHover);
         assert_eq!(ev[1].3 & fault::JOYSTICK_STALE, fault::JOYSTICK_STALE);
         assert_eq!(ev[1].4, last);
+    }
+
+    #[test]
+    fn a_lost_link_is_the_stale_joystick_and_says_why() {
+        let mut f = flying();
+        f.link_ok = Some(true);
+        assert_eq!(f.run(100).mode, Mode::Normal);
+        // a freeze longer than the link's heartbeat limit while setpoints
+        // keep arriving: reported, no safe hover
+        f.link_ok = Some(false);
+        let v = f.run(20);
+        assert_eq!(v.mode, Mode::Normal);
+        assert_eq!(v.faults & fault::LINK_STALE, fault::LINK_STALE);
+        // the WiFi is gone: the setpoints stop too → safe hover, both bits
+        f.joy_on = false;
+        let v = f.run(100);
+        assert_eq!(v.mode, Mode::SafeHover);
+        assert_eq!(
+            v.faults & (fault::LINK_STALE | fault::JOYSTICK_STALE),
+            fault::LINK_STALE | fault::JOYSTICK_STALE
+        );
+        // back, fresh and centred: control resumes after the resume window
+        f.link_ok = Some(true);
+        f.joy_on = true;
+        assert_eq!(f.tick(2 * MS).mode, Mode::SafeHover);
+        let v = f.run(limits::RESUME_FRESH_NS / MS + 10);
+        assert_eq!(v.mode, Mode::Normal);
+        assert_eq!(v.faults & fault::LINK_STALE, 0);
+        assert_eq!(f.fs.safe_hover_events(), 1);
+    }
+
+    #[test]
+    fn an_unpinned_process_is_no_evidence_that_a_cpu_ran() {
+        let l = Limits::default();
+        assert_eq!(l.cpus[ipc_types::svc::UAV_LINK as usize], UNPINNED);
+        assert_eq!(l.cpus[ipc_types::svc::GS_LINK as usize], UNPINNED);
+        assert_ne!(l.cpus[ipc_types::svc::TRAJECTORY as usize], UNPINNED);
     }
 
     #[test]

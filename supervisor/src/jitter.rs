@@ -542,7 +542,7 @@ pub fn run(a: JitterArgs) -> Result<ExitCode> {
     needed.extend(
         crate::spawn::FLIGHT_SERVICES
             .iter()
-            .filter(|n| **n != "laser"),
+            .filter(|n| **n != "laser" && !crate::spawn::is_link(n)),
     );
     let bin_dir = crate::launch::binary_dir(&needed, true)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
@@ -563,6 +563,7 @@ pub fn run(a: JitterArgs) -> Result<ExitCode> {
         ground_domain: domain,
         quiet: true,
         adopt: false,
+        link: Default::default(),
     });
     stop_load(load);
     let code = r?;

@@ -7,6 +7,10 @@ mod devices;
 mod emulate;
 mod jitter;
 mod launch;
+mod linkbench;
+mod linkup;
+mod monitor;
+mod netem;
 mod recording;
 mod reference;
 mod spawn;
@@ -57,11 +61,29 @@ enum Cmd {
         /// [default: from --config, else haptop_uav_].
         #[arg(long)]
         vehicle_domain: Option<String>,
-        /// iceoryx2 domain of the ground-station processes. Until the
-        /// WiFi link service bridges two domains, both sides share the
-        /// vehicle's (the default).
+        /// iceoryx2 domain of the ground-station processes [default: from
+        /// --config, else the vehicle's; with --link, the vehicle's + "gs_"].
+        /// A domain other than the vehicle's is joined to it only by the
+        /// WiFi link (the `gs-link` and `uav-link` processes over Zenoh).
         #[arg(long)]
         ground_domain: Option<String>,
+        /// Fly with the ground station in its own domain, joined to the
+        /// vehicle only by the Zenoh link (mTLS over QUIC on loopback).
+        #[arg(long)]
+        link: bool,
+        /// Impair the link with `haptop netem` between its two ends
+        /// (implies --link): `loss=0.1,delay_ms=20,jitter_ms=10`
+        /// (keys: loss [1], burst_len [datagrams], delay_ms, jitter_ms [ms]).
+        #[arg(long)]
+        link_impair: Option<String>,
+        /// Cut the link for a while (implies --link): `START_S+DURATION_S`
+        /// from the proxy's start; repeatable.
+        #[arg(long)]
+        link_partition: Vec<String>,
+        /// Link credentials (`haptop keys` makes them) [default: a fresh
+        /// set in OUT/keys].
+        #[arg(long)]
+        keys: Option<PathBuf>,
     },
     /// Serve an emulated device (the Hokuyo or the autopilot) on a
     /// pseudo-terminal for bench tests of any client.
@@ -84,6 +106,34 @@ enum Cmd {
     /// Feed a recording through a service and compare with its recorded
     /// output (exit 1 beyond the tolerance).
     Replay(recording::ReplayArgs),
+    /// Systemd mode: watch the services systemd runs on this host (no
+    /// spawning): publish the flight mode (safe hover on a lost link or
+    /// stream), SIGKILL a hung service so that systemd restarts it, adopt the
+    /// restarted process.
+    Monitor(monitor::MonitorArgs),
+    /// Generate the link credentials of a new installation: a CA, the
+    /// ground station's and the vehicle's certificates and private keys
+    /// (mode 0600). Copy `ca.pem`, `gs.*` to the ground station and
+    /// `ca.pem`, `uav.*` to the vehicle; keep `ca.key` offline.
+    Keys {
+        /// Directory to write (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+        /// The vehicle's id (key expressions `haptop/<ID>/…`; certificate
+        /// names `haptop-gs-<ID>`, `haptop-uav-<ID>`).
+        #[arg(long, default_value = "uav1")]
+        vehicle_id: String,
+        /// Extra subject alternative name for both certificates (a host
+        /// name or IP address the peer dials); repeatable.
+        #[arg(long)]
+        san: Vec<String>,
+        /// Overwrite existing files.
+        #[arg(long)]
+        force: bool,
+    },
+    /// A UDP impairment proxy (loss, bursts, delay, jitter, partitions) for
+    /// the ground ↔ vehicle link: what `tc netem` would do.
+    Netem(netem::NetemArgs),
     /// Run the supervisor (started by `haptop sim`; in spawn mode it starts
     /// and monitors every service).
     #[command(hide = true)]
@@ -103,6 +153,12 @@ enum Cmd {
         /// Take over the running services of a supervisor that died.
         #[arg(long)]
         adopt: bool,
+        #[arg(long)]
+        keys: Option<PathBuf>,
+        #[arg(long)]
+        link_impair: Option<String>,
+        #[arg(long)]
+        link_partition: Vec<String>,
     },
 }
 
@@ -128,6 +184,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             config,
             vehicle_domain,
             ground_domain,
+            link,
+            link_impair,
+            link_partition,
+            keys,
         } => {
             if list {
                 for n in Scenario::builtin_names() {
@@ -145,9 +205,21 @@ fn run(cli: Cli) -> Result<ExitCode> {
             if in_process {
                 sim_in_process(s, &out, quiet)
             } else {
+                if let Some(i) = &link_impair {
+                    netem::Impairment::parse(i).context("--link-impair")?;
+                }
+                let link_args = linkup::LinkArgs {
+                    keys,
+                    impair: link_impair,
+                    partitions: link_partition,
+                };
+                let want_link = link || link_args.proxied() || link_args.keys.is_some();
                 let (vehicle, ground) =
-                    flight_domains(config.as_deref(), vehicle_domain, ground_domain)?;
-                sim_multi_process(&name, &s, &out, quiet, &vehicle, &ground)
+                    flight_domains(config.as_deref(), vehicle_domain, ground_domain, want_link)?;
+                if link_args.proxied() && vehicle == ground {
+                    bail!("--link-impair/--link-partition need two domains joined by the link");
+                }
+                sim_multi_process(&name, &s, &out, quiet, &vehicle, &ground, &link_args)
             }
         }
         Cmd::Emulate(a) => emulate::run(a),
@@ -159,6 +231,21 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Record(a) => Ok(recording::record(a)),
         Cmd::Plot(a) => recording::plot(a),
         Cmd::Replay(a) => Ok(recording::replay(a)),
+        Cmd::Monitor(a) => monitor::run(a),
+        Cmd::Keys {
+            out,
+            vehicle_id,
+            san,
+            force,
+        } => {
+            let files = link::keys::generate(&out, &vehicle_id, &san, force)
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            for f in files {
+                println!("{}", f.display());
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Netem(a) => netem::run(&a).map(|()| ExitCode::SUCCESS),
         Cmd::Supervise {
             scenario,
             out,
@@ -167,6 +254,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
             ground_domain,
             quiet,
             adopt,
+            keys,
+            link_impair,
+            link_partition,
         } => {
             let code = spawn::run(&spawn::SpawnArgs {
                 scenario,
@@ -176,6 +266,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 ground_domain,
                 quiet,
                 adopt,
+                link: linkup::LinkArgs {
+                    keys,
+                    impair: link_impair,
+                    partitions: link_partition,
+                },
             })?;
             Ok(ExitCode::from(code.clamp(0, 255) as u8))
         }
@@ -183,12 +278,14 @@ fn run(cli: Cli) -> Result<ExitCode> {
 }
 
 /// The iceoryx2 domains of a flight: the flags, else the configuration's
-/// `[domains]`, else the defaults (both sides in the vehicle's domain).
-/// Two different domains are refused while no link service bridges them.
+/// `[domains]`, else the defaults (both sides in the vehicle's domain; with
+/// `link`, the ground in the vehicle's + `gs_`). Two different domains are
+/// joined by the WiFi link.
 fn flight_domains(
     config: Option<&std::path::Path>,
     vehicle: Option<String>,
     ground: Option<String>,
+    link: bool,
 ) -> Result<(String, String)> {
     let cfg = match config {
         Some(p) => Some(haptop_config::load_file(p).map_err(|e| anyhow::anyhow!("{e}"))?),
@@ -199,12 +296,17 @@ fn flight_domains(
         .unwrap_or_else(|| ipc_types::DEFAULT_VEHICLE_PREFIX.to_string());
     let ground = ground
         .or_else(|| cfg.as_ref().map(|c| c.domains.ground_prefix.clone()))
-        .unwrap_or_else(|| vehicle.clone());
-    if ground != vehicle {
+        .unwrap_or_else(|| {
+            if link {
+                format!("{vehicle}gs_")
+            } else {
+                vehicle.clone()
+            }
+        });
+    if link && ground == vehicle {
         bail!(
-            "the ground domain {ground:?} differs from the vehicle domain {vehicle:?}, but no link \
-             service bridges two domains yet: the joystick would never reach the vehicle. Set \
-             [domains] ground_prefix = vehicle_prefix (or pass the same --ground-domain)"
+            "--link needs the ground station in a domain of its own, but both are {vehicle:?}; \
+             give --ground-domain (or [domains] ground_prefix) another prefix"
         );
     }
     Ok((vehicle, ground))
@@ -219,9 +321,15 @@ fn sim_multi_process(
     quiet: bool,
     vehicle_domain: &str,
     ground_domain: &str,
+    link: &linkup::LinkArgs,
 ) -> Result<ExitCode> {
     let mut needed = vec!["sim"];
-    needed.extend(spawn::FLIGHT_SERVICES.iter().filter(|n| **n != "laser"));
+    let split = vehicle_domain != ground_domain;
+    needed.extend(
+        spawn::FLIGHT_SERVICES
+            .iter()
+            .filter(|n| **n != "laser" && (split || !spawn::is_link(n))),
+    );
     let bin_dir = launch::binary_dir(&needed, quiet)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     // Stale outputs must not pass for this run's.
@@ -233,6 +341,9 @@ fn sim_multi_process(
         "pids.json",
         "latency.json",
         "front_events.json",
+        "link.json",
+        "netem.json",
+        "link_ports.json",
     ] {
         let _ = std::fs::remove_file(out.join(f));
     }
@@ -256,7 +367,8 @@ fn sim_multi_process(
         .arg("--vehicle-domain")
         .arg(vehicle_domain)
         .arg("--ground-domain")
-        .arg(ground_domain);
+        .arg(ground_domain)
+        .args(link.to_cli());
     if quiet {
         cmd.arg("--quiet");
     }
@@ -318,7 +430,13 @@ fn reap_leftovers(out: &std::path::Path) {
     };
     for (name, pid) in pids {
         let comm = std::fs::read_to_string(format!("/proc/{pid}/cmdline")).unwrap_or_default();
-        if comm.contains(&launch::binary_name(&name)) {
+        // the impairment proxy is `haptop netem`; the services, their binaries
+        let mark = if name == "netem" {
+            "netem".to_string()
+        } else {
+            launch::binary_name(&name)
+        };
+        if comm.contains(&mark) {
             eprintln!("haptop: warning: {name} (pid {pid}) outlived the supervisor; killing it");
             launch::signal(pid, libc::SIGKILL);
         }
@@ -472,7 +590,7 @@ mod domain_tests {
     #[test]
     fn domains_come_from_flags_then_config_then_defaults() {
         assert_eq!(
-            flight_domains(None, None, None).unwrap(),
+            flight_domains(None, None, None, false).unwrap(),
             ("haptop_uav_".into(), "haptop_uav_".into())
         );
         let same = cfg_file(
@@ -480,34 +598,43 @@ mod domain_tests {
             "[domains]\nvehicle_prefix = \"fleet_a_\"\nground_prefix = \"fleet_a_\"\n",
         );
         assert_eq!(
-            flight_domains(Some(&same), None, None).unwrap(),
+            flight_domains(Some(&same), None, None, false).unwrap(),
             ("fleet_a_".into(), "fleet_a_".into())
         );
         // flags win over the file
         assert_eq!(
-            flight_domains(Some(&same), Some("x_".into()), Some("x_".into())).unwrap(),
+            flight_domains(Some(&same), Some("x_".into()), Some("x_".into()), false).unwrap(),
             ("x_".into(), "x_".into())
         );
         let _ = std::fs::remove_file(same);
     }
 
     #[test]
-    fn split_domains_are_refused_until_a_link_bridges_them() {
+    fn split_domains_are_joined_by_the_link_and_link_needs_two() {
         let split = cfg_file(
             "split",
             "[domains]\nvehicle_prefix = \"v_\"\nground_prefix = \"g_\"\n",
         );
-        let e = flight_domains(Some(&split), None, None)
+        assert_eq!(
+            flight_domains(Some(&split), None, None, false).unwrap(),
+            ("v_".into(), "g_".into())
+        );
+        // --link alone: the ground gets a domain of its own
+        assert_eq!(
+            flight_domains(None, Some("t_".into()), None, true).unwrap(),
+            ("t_".into(), "t_gs_".into())
+        );
+        let e = flight_domains(None, Some("t_".into()), Some("t_".into()), true)
             .unwrap_err()
             .to_string();
-        assert!(e.contains("no link"), "{e}");
+        assert!(e.contains("domain of its own"), "{e}");
         let _ = std::fs::remove_file(split);
     }
 
     #[test]
     fn a_bad_config_is_a_file_line_error() {
         let bad = cfg_file("bad", "[domains]\nvehicle_prefx = \"v_\"\n");
-        let e = flight_domains(Some(&bad), None, None)
+        let e = flight_domains(Some(&bad), None, None, false)
             .unwrap_err()
             .to_string();
         assert!(e.contains(":2:"), "{e}");

@@ -38,11 +38,28 @@ pub struct SpawnArgs {
     /// from `out/pids.json`) instead of starting them: `haptop sim` restarts
     /// its supervisor this way.
     pub adopt: bool,
+    /// The WiFi link between the two domains (used when they differ).
+    pub link: crate::linkup::LinkArgs,
 }
 
 /// The flight services, in start order (the world first: it publishes the
-/// device and vehicle state the others wait for).
-pub const FLIGHT_SERVICES: [&str; 5] = ["controller", "trajectory", "avoidance", "haptic", "laser"];
+/// device and vehicle state the others wait for; the two ends of the link
+/// before the haptic loop, which waits for the vehicle's state through it).
+/// The link processes run only when the two sides are in different domains.
+pub const FLIGHT_SERVICES: [&str; 7] = [
+    "controller",
+    "trajectory",
+    "avoidance",
+    "uav-link",
+    "gs-link",
+    "haptic",
+    "laser",
+];
+
+/// Whether a flight service is one end of the WiFi link.
+pub fn is_link(name: &str) -> bool {
+    name == "gs-link" || name == "uav-link"
+}
 
 /// Grace period for SIGTERM before SIGKILL.
 const STOP_GRACE: Duration = Duration::from_secs(3);
@@ -171,7 +188,7 @@ pub fn run(a: &SpawnArgs) -> Result<i32> {
 }
 
 /// Newest `t_ns` of the samples a subscriber received this check.
-fn newest<T: TopicOf + Default>(sub: &mut Sub<T>) -> Option<u64> {
+pub(crate) fn newest<T: TopicOf + Default>(sub: &mut Sub<T>) -> Option<u64> {
     let mut t: Option<u64> = None;
     let _ = sub.poll_each(|s| {
         let ts = s.t_ns();
@@ -222,7 +239,7 @@ pub struct EventRecord {
 
 impl EventRecord {
     /// A supervisor-side event (not from the failsafe) of `service` at `t_ns`.
-    fn at(t_ns: u64, t0: u64, service: &str, kind: &str) -> Self {
+    pub(crate) fn at(t_ns: u64, t0: u64, service: &str, kind: &str) -> Self {
         EventRecord {
             t_ns,
             t_s: t_ns.saturating_sub(t0) as f64 * 1e-9,
@@ -237,7 +254,7 @@ fn is_zero(v: &u64) -> bool {
     *v == 0
 }
 
-fn record(e: &failsafe::Event, t0: u64) -> EventRecord {
+pub(crate) fn record(e: &failsafe::Event, t0: u64) -> EventRecord {
     use failsafe::EventKind as K;
     let mut r = EventRecord {
         t_ns: e.t_ns,
@@ -300,7 +317,7 @@ fn record(e: &failsafe::Event, t0: u64) -> EventRecord {
     r
 }
 
-fn log_event(r: &EventRecord) {
+pub(crate) fn log_event(r: &EventRecord) {
     let mut line = format!("haptop: supervisor t={:.3}s {}", r.t_s, r.kind);
     if !r.service.is_empty() {
         line += &format!(" {}", r.service);
@@ -372,6 +389,19 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
     // The world's own 1 kHz stream (the haptic device it emulates): proof
     // that its CPU runs, for telling a frozen core from a hung process.
     let mut world_device_sub = Sub::<DeviceState>::new(&gnode).map_err(e)?;
+    // The link's health, each side in its own domain.
+    let mut vlink_sub = Sub::<LinkState>::new(&vnode).map_err(e)?;
+    let mut glink_sub = if split {
+        Some(Sub::<LinkState>::new(&gnode).map_err(e)?)
+    } else {
+        None
+    };
+    let mut last_link: [Option<LinkState>; 2] = [None, None];
+    let mut link_plan = if split {
+        Some(crate::linkup::Plan::start(&a.link, &a.out, a.adopt)?)
+    } else {
+        None
+    };
 
     let t0 = now_ns();
     // Adopting: the flight's mode is what the trajectory obeys now (its
@@ -465,6 +495,12 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
                 continue;
             }
             let mut args = domain_args(a, spec.side);
+            if is_link(name) {
+                match link_plan.as_ref() {
+                    Some(p) => args.extend(p.service_args(name)),
+                    None => continue, // one domain: no link
+                }
+            }
             args.extend(dev);
             let log = logs.join(format!("{name}.log"));
             slots.push(Slot {
@@ -493,6 +529,10 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
         .iter()
         .map(|s| (SERVICES[s.idx].name.to_string(), s.proc.pid()))
         .collect();
+    // The impairment proxy is not a flight service, but tests signal it.
+    if let Some(pid) = link_plan.as_ref().and_then(|p| p.netem_pid()) {
+        pids.insert("netem".into(), pid);
+    }
     let write_pids = |pids: &BTreeMap<String, u32>| -> Result<()> {
         std::fs::write(
             a.out.join("pids.json"),
@@ -621,7 +661,22 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
             }
         });
         obs.vehicle_t_ns = last_vehicle.map(|v| v.t_ns);
-        let outputs: [(u32, Option<u64>); 6] = [
+        let mut link_newest = |sub: &mut Sub<LinkState>, side: usize| {
+            let mut t: Option<u64> = None;
+            let _ = sub.poll_each(|l| {
+                if t.is_none_or(|o| l.t_ns >= o) {
+                    t = Some(l.t_ns);
+                    last_link[side] = Some(*l);
+                }
+            });
+            t
+        };
+        let uav_link_t = link_newest(&mut vlink_sub, 1);
+        let gs_link_t = glink_sub.as_mut().and_then(|g| link_newest(g, 0));
+        if split {
+            obs.link_peer_ok = last_link[1].map(|l| l.peer_ok != 0);
+        }
+        let outputs: [(u32, Option<u64>); failsafe::N] = [
             (
                 svc::HAPTIC,
                 match joy_g.as_mut() {
@@ -649,6 +704,8 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
             }),
             (svc::CONTROLLER, newest(&mut ctrl_sub)),
             (svc::SIM, obs.vehicle_t_ns),
+            (svc::GS_LINK, gs_link_t),
+            (svc::UAV_LINK, uav_link_t),
         ];
         obs.procs[svc::SIM as usize].alive_t_ns = newest(&mut world_device_sub);
         for (i, t) in outputs {
@@ -904,15 +961,13 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
         }
         if tick.is_multiple_of(50) {
             if let Some(srv) = server.as_ref() {
-                srv.set_status(&status_report(
-                    &slots,
-                    &fs,
-                    &state,
-                    &last,
-                    &last_output,
-                    now_t,
-                    t0,
-                ));
+                let mut report = status_report(&slots, &fs, &state, &last, &last_output, now_t, t0);
+                report.links = last_link
+                    .iter()
+                    .flatten()
+                    .map(|l| crate::control::status::LinkRow::of(l, now_t))
+                    .collect();
+                srv.set_status(&report);
             }
         }
         if launch::interrupt::requested() {
@@ -973,6 +1028,10 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
         t0,
     )?;
     write_trace(&a.out, &trace)?;
+    if let Some(mut p) = link_plan.take() {
+        p.stop();
+        write_link(&a.out, &last_link)?;
+    }
     if interrupted {
         return Ok(130);
     }
@@ -1023,11 +1082,46 @@ fn status_report(
         uptime_s: now.saturating_sub(t0) as f64 * 1e-9,
         supervisor_pid: std::process::id(),
         services,
+        links: Vec::new(),
     }
 }
 
+/// `link.json`: the last link-health sample of each side.
+fn write_link(out: &Path, last: &[Option<LinkState>; 2]) -> Result<()> {
+    let side = |l: &Option<LinkState>| {
+        l.map(|l| {
+            serde_json::json!({
+                "peer_ok": l.peer_ok != 0,
+                "synced": l.synced != 0,
+                "rtt_ms": l.rtt_ns as f64 * 1e-6,
+                "rtt_min_ms": l.rtt_min_ns as f64 * 1e-6,
+                "clock_offset_us": l.clock_offset_ns as f64 * 1e-3,
+                "jitter_ms": l.jitter_ns as f64 * 1e-6,
+                "rx_msgs": l.rx_msgs,
+                "lost_msgs": l.lost_msgs,
+                "loss_ratio_last_s": l.loss_ratio,
+                "rejected_replay": l.rejected_replay,
+                "rejected_stale": l.rejected_stale,
+                "rejected_malformed": l.rejected_malformed,
+                "setpoints": l.setpoints,
+                "setpoint_latency_p50_ms": l.setpoint_latency_p50_ns as f64 * 1e-6,
+                "setpoint_latency_p99_ms": l.setpoint_latency_p99_ns as f64 * 1e-6,
+            })
+        })
+        .unwrap_or(serde_json::Value::Null)
+    };
+    let j = serde_json::json!({"ground": side(&last[0]), "vehicle": side(&last[1])});
+    std::fs::write(
+        out.join("link.json"),
+        serde_json::to_string_pretty(&j)?
+            + "
+",
+    )?;
+    Ok(())
+}
+
 /// `events.json`: every supervisor event with its CLOCK_MONOTONIC time.
-fn write_events(
+pub(crate) fn write_events(
     out: &Path,
     records: &[EventRecord],
     restarts: &BTreeMap<String, u32>,

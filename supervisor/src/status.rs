@@ -40,12 +40,63 @@ pub struct StatusReport {
     pub uptime_s: f64,
     pub supervisor_pid: u32,
     pub services: Vec<StatusRow>,
+    /// The WiFi link, as each end sees it (empty without a link).
+    #[serde(default)]
+    pub links: Vec<LinkRow>,
+}
+
+/// One end of the ground ↔ vehicle link (from its `LinkState`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct LinkRow {
+    /// `ground` or `vehicle`.
+    pub side: String,
+    pub peer_ok: bool,
+    pub synced: bool,
+    /// Round-trip time \[ms\].
+    pub rtt_ms: f64,
+    /// Loss over the last second \[%\].
+    pub loss_pct: f64,
+    /// Inter-arrival jitter \[ms\].
+    pub jitter_ms: f64,
+    /// Peer clock − local clock \[µs\].
+    pub offset_us: f64,
+    /// Messages refused: replayed, stale, malformed (count).
+    pub rejected: [u64; 3],
+    /// Setpoint one-way latency p50 / p99 \[ms\] (vehicle side).
+    pub setpoint_p50_ms: f64,
+    pub setpoint_p99_ms: f64,
+    /// Age of its newest health sample \[ms\].
+    pub age_ms: f64,
+}
+
+impl LinkRow {
+    /// The row of a `LinkState` sample seen at `now_ns`.
+    pub fn of(l: &ipc_types::LinkState, now_ns: u64) -> LinkRow {
+        LinkRow {
+            side: if l.side == ipc_types::LinkState::VEHICLE {
+                "vehicle"
+            } else {
+                "ground"
+            }
+            .into(),
+            peer_ok: l.peer_ok != 0,
+            synced: l.synced != 0,
+            rtt_ms: l.rtt_ns as f64 * 1e-6,
+            loss_pct: l.loss_ratio * 100.0,
+            jitter_ms: l.jitter_ns as f64 * 1e-6,
+            offset_us: l.clock_offset_ns as f64 * 1e-3,
+            rejected: [l.rejected_replay, l.rejected_stale, l.rejected_malformed],
+            setpoint_p50_ms: l.setpoint_latency_p50_ns as f64 * 1e-6,
+            setpoint_p99_ms: l.setpoint_latency_p99_ns as f64 * 1e-6,
+            age_ms: now_ns.saturating_sub(l.t_ns) as f64 * 1e-6,
+        }
+    }
 }
 
 /// Names of the set bits of an `ipc_types::fault` set ("-" when none).
 pub fn fault_names(bits: u32) -> String {
     use ipc_types::fault::*;
-    const NAMES: [(u32, &str); 12] = [
+    const NAMES: [(u32, &str); 13] = [
         (JOYSTICK_STALE, "joystick-stale"),
         (LASER_STALE, "laser-stale"),
         (VEHICLE_STALE, "vehicle-stale"),
@@ -58,6 +109,7 @@ pub fn fault_names(bits: u32) -> String {
         (CRASH_LOOP, "crash-loop"),
         (SUPERVISOR_STALE, "supervisor-stale"),
         (DEVICE_STALE, "device-stale"),
+        (LINK_STALE, "link-stale"),
     ];
     let v: Vec<&str> = NAMES
         .iter()
@@ -111,6 +163,24 @@ pub fn render(r: &StatusReport) -> String {
                 format!("{:.1}", row.output_age_ms)
             },
             row.last_fault
+        ));
+    }
+    for l in &r.links {
+        s.push_str(&format!(
+            "link {:<7} peer {} · synced {} · rtt {:.2} ms · loss {:.1} % · jitter {:.2} ms · offset {:.1} us · setpoint p50 {:.2} / p99 {:.2} ms · refused replay {} stale {} malformed {} · age {:.0} ms\n",
+            l.side,
+            if l.peer_ok { "ok" } else { "LOST" },
+            if l.synced { "yes" } else { "no" },
+            l.rtt_ms,
+            l.loss_pct,
+            l.jitter_ms,
+            l.offset_us,
+            l.setpoint_p50_ms,
+            l.setpoint_p99_ms,
+            l.rejected[0],
+            l.rejected[1],
+            l.rejected[2],
+            l.age_ms
         ));
     }
     s

@@ -1,0 +1,170 @@
+//! `haptop netem`, the link's impairment proxy (issue 6, "Fault
+//! injection"), as a real process between a UDP client and an echo server
+//! in this test: the loss it reports is the loss asked for, no datagram
+//! passes before its delay minus jitter, a partition (SIGUSR1) passes
+//! nothing and is healed by SIGUSR2, and its report records both.
+
+use haptop_e2e::*;
+use std::net::UdpSocket;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// Sends `n` numbered datagrams through the proxy and collects the echoes
+/// for `wait` after the last; returns (echoes, smallest round trip).
+fn exchange(c: &UdpSocket, n: u32, wait: Duration) -> (u32, Duration) {
+    let t0 = Instant::now();
+    let mut sent_at = Vec::with_capacity(n as usize);
+    let mut got = 0;
+    let mut min_rtt = Duration::MAX;
+    let mut buf = [0u8; 64];
+    let mut drain = |got: &mut u32, min_rtt: &mut Duration, sent_at: &[Instant]| {
+        while let Ok(len) = c.recv(&mut buf) {
+            if len >= 4 {
+                let i = u32::from_le_bytes(buf[..4].try_into().unwrap()) as usize;
+                if let Some(t) = sent_at.get(i) {
+                    *got += 1;
+                    *min_rtt = (*min_rtt).min(t.elapsed());
+                }
+            }
+        }
+    };
+    for i in 0..n {
+        let mut msg = [0u8; 48];
+        msg[..4].copy_from_slice(&i.to_le_bytes());
+        sent_at.push(Instant::now());
+        c.send(&msg).unwrap();
+        if i % 50 == 0 {
+            drain(&mut got, &mut min_rtt, &sent_at);
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+    let end = Instant::now() + wait;
+    while Instant::now() < end {
+        drain(&mut got, &mut min_rtt, &sent_at);
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let _ = t0;
+    (got, min_rtt)
+}
+
+#[test]
+fn netem_loses_delays_and_partitions_as_asked() {
+    // the echo server
+    let echo = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let echo_addr = echo.local_addr().unwrap();
+    echo.set_read_timeout(Some(Duration::from_millis(50)))
+        .unwrap();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let stop2 = stop.clone();
+    let server = std::thread::spawn(move || {
+        let mut buf = [0u8; 2048];
+        while !stop2.load(std::sync::atomic::Ordering::Relaxed) {
+            if let Ok((len, from)) = echo.recv_from(&mut buf) {
+                let _ = echo.send_to(&buf[..len], from);
+            }
+        }
+    });
+    let port = UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let dir = std::env::temp_dir().join(format!("haptop-netem-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let report = dir.join("netem.json");
+    let mut proxy = Command::new(haptop())
+        .args([
+            "netem",
+            "--listen",
+            &format!("127.0.0.1:{port}"),
+            "--forward",
+        ])
+        .arg(echo_addr.to_string())
+        .args([
+            "--loss",
+            "0.3",
+            "--delay-ms",
+            "5",
+            "--jitter-ms",
+            "2",
+            "--seed",
+            "11",
+        ])
+        .arg("--report")
+        .arg(&report)
+        .stdin(Stdio::null())
+        .spawn()
+        .expect("haptop netem");
+    let pid = proxy.id();
+    std::thread::sleep(Duration::from_millis(300));
+    let c = UdpSocket::bind("127.0.0.1:0").unwrap();
+    c.connect(("127.0.0.1", port)).unwrap();
+    c.set_nonblocking(true).unwrap();
+
+    // (1) loss and delay
+    let n = 4000;
+    let (got, min_rtt) = exchange(&c, n, Duration::from_millis(500));
+    let through = got as f64 / n as f64;
+    eprintln!(
+        "netem: {got}/{n} echoes ({through:.3}, expected 0.7² = 0.49), min round trip {min_rtt:?}"
+    );
+    assert!((through - 0.49).abs() < 0.05, "{through}");
+    // each direction holds a datagram ≥ delay − jitter = 3 ms
+    assert!(min_rtt >= Duration::from_millis(6), "{min_rtt:?}");
+
+    // (2) partition by signal: nothing passes; healed: traffic again
+    signal(pid, libc::SIGUSR1);
+    std::thread::sleep(Duration::from_millis(100));
+    let (cut, _) = exchange(&c, 500, Duration::from_millis(300));
+    assert_eq!(cut, 0, "datagrams crossed a partition");
+    signal(pid, libc::SIGUSR2);
+    std::thread::sleep(Duration::from_millis(100));
+    let (healed, _) = exchange(&c, 500, Duration::from_millis(300));
+    assert!(healed > 150, "{healed}/500 after the partition healed");
+
+    // (3) SIGTERM: exits 0 with a final report
+    signal(pid, libc::SIGTERM);
+    let st = wait_timeout(&mut proxy, Duration::from_secs(5)).expect("netem did not stop");
+    assert!(st.success(), "{st}");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    eprintln!("netem report: {r}");
+    let up_loss = r["up"]["lost"].as_f64().unwrap()
+        / (r["up"]["received"].as_f64().unwrap() - r["up"]["partitioned"].as_f64().unwrap());
+    assert!((up_loss - 0.3).abs() < 0.04, "{up_loss}");
+    assert!(r["up"]["partitioned"].as_u64().unwrap() >= 500);
+    let parts = r["partitions"].as_array().unwrap();
+    assert_eq!(parts.len(), 1, "{r}");
+    let (a, b) = (
+        parts[0]["start_ns"].as_u64().unwrap(),
+        parts[0]["end_ns"].as_u64().unwrap(),
+    );
+    assert!(b > a);
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    server.join().unwrap();
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn netem_refuses_bad_arguments_clearly() {
+    for (args, why) in [
+        (vec!["--loss", "1.5"], "outside [0, 1]"),
+        (vec!["--delay-ms", "-3"], ""),
+        (vec!["--partition", "5"], "START_S+DURATION_S"),
+    ] {
+        let out = Command::new(haptop())
+            .args([
+                "netem",
+                "--listen",
+                "127.0.0.1:0",
+                "--forward",
+                "127.0.0.1:9",
+            ])
+            .args(&args)
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{args:?} accepted");
+        let e = String::from_utf8_lossy(&out.stderr);
+        assert!(e.contains(why), "{args:?}: {e}");
+    }
+}
