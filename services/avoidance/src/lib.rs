@@ -15,6 +15,8 @@
 //! Everything is pure: no I/O, no clock, no allocation in the per-scan and
 //! per-step functions.
 
+use haptop_config_schema as cs;
+
 pub mod cycle;
 
 use haptop_core::{finite3, wrap_pi, UnitQuaternion};
@@ -124,6 +126,145 @@ impl Default for AvoidParams {
             blind_memory_range_m: 3.0,
         }
     }
+}
+
+impl AvoidParams {
+    /// The section of the host file these parameters are read from.
+    pub const SECTION: &'static str = "avoidance";
+
+    /// The `[avoidance]` section of the host file: each parameter's key
+    /// (ending in its unit), unit, allowed range and description, declared
+    /// once here (`haptop-config` aggregates every section; the service
+    /// binary reads its own with `--config`). Defaults are `Self::default()`.
+    /// Cross-field rules are `validate()`'s.
+    pub const PARAMS: &'static [cs::Param<Self>] = &[
+        cs::param_f!(
+            "d_star_m",
+            "m",
+            cs::oc(0.0, 20.0),
+            "influence distance d* of (23) (Table 1; > d_crit_m)",
+            d_star_m
+        ),
+        cs::param_f!(
+            "d_crit_m",
+            "m",
+            cs::oc(0.0, 20.0),
+            "stopping distance d_crit of (23) (Table 1; in (r_u_m, d_star_m))",
+            d_crit_m
+        ),
+        cs::param_f!(
+            "r_u_m",
+            "m",
+            cs::oc(0.0, 20.0),
+            "vehicle radius r_u of (23) (Table 1; < d_crit_m)",
+            r_u_m
+        ),
+        cs::param_f!(
+            "v_max_mps",
+            "m/s",
+            cs::oc(0.0, 20.0),
+            "v_max of (23), equal to trajectory.v_max_mps",
+            v_max_mps
+        ),
+        cs::param_f!(
+            "eps_m",
+            "m",
+            cs::oc(0.0, 20.0),
+            "epsilon of (23) (<= d_crit_m - r_u_m)",
+            eps_m
+        ),
+        cs::param_f!(
+            "ground_z_m",
+            "m",
+            cs::cc(-1000.0, 1000.0),
+            "ground plane height, NED z",
+            ground_z_m
+        ),
+        cs::param_f!(
+            "ground_margin_m",
+            "m",
+            cs::cc(0.0, 2.0),
+            "returns this close to the ground are ground hits",
+            ground_margin_m
+        ),
+        cs::param_f!(
+            "range_min_m",
+            "m",
+            cs::cc(0.0, 1.0),
+            "shortest valid laser range",
+            range_min_m
+        ),
+        cs::param_f!(
+            "range_max_m",
+            "m",
+            cs::oc(0.0, 100.0),
+            "longest valid laser range (> range_min_m)",
+            range_max_m
+        ),
+        cs::param_f!(
+            "spike_min_jump_m",
+            "m",
+            cs::cc(0.0, 10.0),
+            "spike filter, absolute part",
+            spike_min_jump_m
+        ),
+        cs::param_f!(
+            "spike_rel_jump_ratio",
+            "1",
+            cs::cc(0.0, 10.0),
+            "spike filter, relative part (fraction of the range)",
+            spike_rel_jump
+        ),
+        cs::param_f!(
+            "fov_half_deg",
+            "deg",
+            cs::oc(0.0, 135.0),
+            "blind-spot rule half field of view",
+            fov_half_deg
+        ),
+        cs::param_f!(
+            "resume_half_deg",
+            "deg",
+            cs::oc(0.0, 135.0),
+            "blind-spot resume half angle (<= fov_half_deg)",
+            resume_half_deg
+        ),
+        cs::param_f!(
+            "blind_min_displacement_m",
+            "m",
+            cs::cc(0.0, 5.0),
+            "shortest displacement making a blind-spot demand",
+            blind_min_displacement_m
+        ),
+        cs::param_f!(
+            "blind_position_mode_min_m",
+            "m",
+            cs::cc(0.0, 5.0),
+            "same, while the joystick is inside its sphere",
+            blind_position_mode_min_m
+        ),
+        cs::param_f!(
+            "blind_fine_speed_mps",
+            "m/s",
+            cs::cc(0.0, 10.0),
+            "reference speed below which positioning is fine",
+            blind_fine_speed_mps
+        ),
+        cs::param_f!(
+            "blind_memory_s",
+            "s",
+            cs::cc(0.0, 5.0),
+            "memory of features in the rear blind sector; 0 disables",
+            blind_memory_s
+        ),
+        cs::param_f!(
+            "blind_memory_range_m",
+            "m",
+            cs::cc(0.0, 30.0),
+            "remembered features farther than this are dropped",
+            blind_memory_range_m
+        ),
+    ];
 }
 
 /// Range check with a message naming the field. `lo_open`/`hi_open` select

@@ -1,14 +1,20 @@
-//! haptop's one configuration schema and its validating TOML loader.
+//! haptop's one configuration schema: every section of the host file,
+//! aggregated, and the validating TOML loader over all of them.
 //!
-//! [`schema`] is the table of every parameter: section, key (ending in its
-//! unit), unit, allowed range, description, and the accessor into
-//! [`Config`]. Defaults are not written here: they are read from
-//! `Config::default()`, which is built from the services' own `Default`
-//! impls (`HapticParams`, `TrajParams`, `AvoidParams`, `CtrlParams`,
-//! `VehicleParams`, the laser's `DriverParams`, the autopilot link's
-//! `PortParams`) and from `ipc_types::SERVICES` (periods, priorities, CPUs)
-//! and `ipc_types::DEFAULT_*_PREFIX` (domains). So there is one source of
-//! truth for each number.
+//! Each parameter is declared once, next to the struct it configures, as a
+//! row of `haptop-config-schema` (key ending in its unit, unit, allowed
+//! range, description, accessor): `HapticParams::PARAMS`,
+//! `TrajParams::PARAMS`, `AvoidParams::PARAMS`, `CtrlParams::PARAMS`,
+//! `VehicleParams::PARAMS`, the laser's `DriverParams::PARAMS` and
+//! `laser::driver::DEVICE_PARAMS`, the autopilot link's `PortParams::PARAMS`
+//! and `LinkParams::PARAMS`, `mavlink_link::key::KEY_PARAMS`. The host-level
+//! sections nobody else reads (`[loops]`, `[devices] haptic_device_path`,
+//! `[domains]`) are declared here. [`config_schema`] lifts them all onto
+//! [`Config`]; [`schema`] lists the rows. Defaults are not written in any
+//! row: they are read from `Config::default()`, which is built from the
+//! services' own `Default` impls and from `ipc_types::SERVICES` (periods,
+//! priorities, CPUs) and `ipc_types::DEFAULT_*_PREFIX` (domains). So there
+//! is one source of truth for each number.
 //!
 //! [`load_str`] parses a host file (the `toml` crate, with spans) and rejects
 //! unknown sections, unknown keys, wrong types, out-of-range values and
@@ -18,10 +24,16 @@
 //! hold too. [`show`] prints the effective configuration as TOML with a
 //! comment per key giving unit, range and description; [`unit_file`] renders
 //! the systemd unit of a flight service from it (`deploy/`).
+//!
+//! The service binaries read the same file with `--config FILE`, each its
+//! own sections through the same rows and loader (`haptop-config-schema`):
+//! a file `haptop config check` accepts is accepted by every service, and a
+//! service rejects what it reads with the same message.
 
-use std::collections::BTreeMap;
+use haptop_config_schema as cs;
 use std::fmt::Write as _;
-use toml::Spanned;
+
+pub use cs::{line_col, ConfigError, Document, Kind, Range, Val, SECTIONS};
 
 pub use avoidance::AvoidParams;
 pub use controller::CtrlParams;
@@ -31,6 +43,10 @@ pub use mavlink_link::link::LinkParams;
 pub use mavlink_link::port::PortParams;
 pub use sim::vehicle::VehicleParams;
 pub use trajectory::TrajParams;
+
+/// Where `deploy/install.sh` puts the host files (`vehicle.toml`,
+/// `ground.toml`) that the units pass to the services with `--config`.
+pub const CONFIG_DIR: &str = "/etc/haptop";
 
 /// The flight services deployed as systemd units, in `ipc_types::SERVICES`
 /// order (the simulated world is not deployed).
@@ -131,17 +147,17 @@ impl Default for Config {
             vehicle,
             laser: DriverParams::default(),
             autopilot: PortParams {
-                path: "/dev/autopilot".into(),
+                path: mavlink_link::port::DEFAULT_AUTOPILOT_PATH.into(),
                 ..PortParams::default()
             },
             mavlink: LinkParams::default(),
             loops,
             devices: Devices {
-                hokuyo_path: "/dev/hokuyo".into(),
+                hokuyo_path: laser::driver::DEFAULT_DEVICE_PATH.into(),
                 haptic_device_path: "/dev/haptic".into(),
             },
             keys: Keys {
-                mavlink_signing_key_path: "/etc/haptop/keys/mavlink.key".into(),
+                mavlink_signing_key_path: mavlink_link::key::DEFAULT_KEY_PATH.into(),
             },
             domains: Domains {
                 vehicle_prefix: ipc_types::DEFAULT_VEHICLE_PREFIX.into(),
@@ -151,1211 +167,198 @@ impl Default for Config {
     }
 }
 
-/// A parameter's value.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Val {
-    F(f64),
-    U(u64),
-    S(String),
-    V3([f64; 3]),
-}
+/// One row of the schema: a parameter lifted onto [`Config`], with its
+/// section (`haptop_config_schema::Entry`).
+pub type Param = cs::Entry<Config>;
 
-/// The TOML type a parameter takes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Kind {
-    /// A float (an integer literal is accepted too).
-    Float,
-    /// A non-negative integer.
-    Int,
-    /// A non-empty string.
-    Str,
-    /// An array of 3 floats.
-    Float3,
-}
-
-impl Kind {
-    fn name(self) -> &'static str {
-        match self {
-            Kind::Float => "a float",
-            Kind::Int => "an integer",
-            Kind::Str => "a string",
-            Kind::Float3 => "an array of 3 floats",
-        }
-    }
-}
-
-/// Allowed range of a numeric parameter (per element for arrays).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Range {
-    pub lo: f64,
-    pub lo_open: bool,
-    pub hi: f64,
-    pub hi_open: bool,
-}
-
-impl Range {
-    /// Whether `v` is finite and inside.
-    pub fn contains(&self, v: f64) -> bool {
-        let lo = if self.lo_open {
-            v > self.lo
-        } else {
-            v >= self.lo
-        };
-        let hi = if self.hi_open {
-            v < self.hi
-        } else {
-            v <= self.hi
-        };
-        v.is_finite() && lo && hi
-    }
-}
-
-impl std::fmt::Display for Range {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "{}{}, {}{}",
-            if self.lo_open { '(' } else { '[' },
-            self.lo,
-            self.hi,
-            if self.hi_open { ')' } else { ']' }
-        )
-    }
-}
-
-/// One row of the schema.
-#[derive(Clone, Copy)]
-pub struct Param {
-    pub section: &'static str,
-    /// Key, ending in its unit (`_m`, `_s`, `_npm`, `_us`, ...).
-    pub key: &'static str,
-    /// Unit (`1` = dimensionless, `path` for a file path).
-    pub unit: &'static str,
-    pub kind: Kind,
-    /// `None` for strings.
-    pub range: Option<Range>,
-    pub description: &'static str,
-    pub get: fn(&Config) -> Val,
-    pub set: fn(&mut Config, &Val),
-}
-
-impl std::fmt::Debug for Param {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "[{}] {} ({})", self.section, self.key, self.unit)
-    }
-}
-
-impl Param {
-    /// The default, read from `Config::default()`.
-    pub fn default_value(&self) -> Val {
-        (self.get)(&Config::default())
-    }
-}
-
-const fn r(lo: f64, lo_open: bool, hi: f64, hi_open: bool) -> Option<Range> {
-    Some(Range {
-        lo,
-        lo_open,
-        hi,
-        hi_open,
-    })
-}
-/// (lo, hi]
-const fn oc(lo: f64, hi: f64) -> Option<Range> {
-    r(lo, true, hi, false)
-}
-/// [lo, hi]
-const fn cc(lo: f64, hi: f64) -> Option<Range> {
-    r(lo, false, hi, false)
-}
-
-macro_rules! pf {
-    ($sec:literal, $key:literal, $unit:literal, $range:expr, $desc:literal, $($f:ident).+) => {
-        Param { section: $sec, key: $key, unit: $unit, kind: Kind::Float, range: $range,
-            description: $desc,
-            get: |c| Val::F(c.$($f).+),
-            set: |c, v| if let Val::F(x) = v { c.$($f).+ = *x } }
-    };
-}
-macro_rules! p3 {
-    ($sec:literal, $key:literal, $unit:literal, $range:expr, $desc:literal, $($f:ident).+) => {
-        Param { section: $sec, key: $key, unit: $unit, kind: Kind::Float3, range: $range,
-            description: $desc,
-            get: |c| Val::V3(c.$($f).+),
-            set: |c, v| if let Val::V3(x) = v { c.$($f).+ = *x } }
-    };
-}
-macro_rules! pu {
-    ($sec:literal, $key:literal, $unit:literal, $range:expr, $desc:literal, $ty:ty, $($f:ident).+) => {
-        Param { section: $sec, key: $key, unit: $unit, kind: Kind::Int, range: $range,
-            description: $desc,
-            get: |c| Val::U(c.$($f).+ as u64),
-            set: |c, v| if let Val::U(x) = v { c.$($f).+ = *x as $ty } }
-    };
-}
-macro_rules! ps {
-    ($sec:literal, $key:literal, $desc:literal, $($f:ident).+) => {
-        Param { section: $sec, key: $key, unit: "path", kind: Kind::Str, range: None,
-            description: $desc,
-            get: |c| Val::S(c.$($f).+.clone()),
-            set: |c, v| if let Val::S(x) = v { c.$($f).+ = x.clone() } }
-    };
-}
-macro_rules! pl {
-    ($i:literal, $name:literal) => {
-        [
-            Param {
-                section: "loops",
-                key: concat!($name, "_period_us"),
-                unit: "us",
-                kind: Kind::Int,
-                range: cc(100.0, 1.0e6),
-                description: concat!("loop period of ", $name),
-                get: |c| Val::U(c.loops[$i].period_us),
-                set: |c, v| {
-                    if let Val::U(x) = v {
-                        c.loops[$i].period_us = *x
-                    }
-                },
-            },
-            Param {
-                section: "loops",
-                key: concat!($name, "_rt_priority_prio"),
-                unit: "SCHED_FIFO priority",
-                kind: Kind::Int,
-                range: cc(1.0, 99.0),
-                description: concat!("real-time priority of ", $name, " (haptic highest)"),
-                get: |c| Val::U(c.loops[$i].rt_priority),
-                set: |c, v| {
-                    if let Val::U(x) = v {
-                        c.loops[$i].rt_priority = *x
-                    }
-                },
-            },
-            Param {
-                section: "loops",
-                key: concat!($name, "_cpu_index"),
-                unit: "CPU index",
-                kind: Kind::Int,
-                range: cc(0.0, 1023.0),
-                description: concat!("CPU the ", $name, " loop is pinned to"),
-                get: |c| Val::U(c.loops[$i].cpu),
-                set: |c, v| {
-                    if let Val::U(x) = v {
-                        c.loops[$i].cpu = *x
-                    }
-                },
-            },
-            Param {
-                section: "loops",
-                key: concat!($name, "_watchdog_ms"),
-                unit: "ms",
-                kind: Kind::Int,
-                range: cc(100.0, 600_000.0),
-                description: concat!("systemd WatchdogSec of ", $name, "; pinged at half of it"),
-                get: |c| Val::U(c.loops[$i].watchdog_ms),
-                set: |c, v| {
-                    if let Val::U(x) = v {
-                        c.loops[$i].watchdog_ms = *x
-                    }
-                },
-            },
+/// The `[loops]` rows of one flight service (over its [`LoopConfig`]).
+macro_rules! loop_rows {
+    ($name:literal) => {
+        &[
+            cs::param_u!(
+                concat!($name, "_period_us"),
+                "us",
+                cs::cc(100.0, 1.0e6),
+                concat!("loop period of ", $name),
+                u64,
+                period_us
+            ),
+            cs::param_u!(
+                concat!($name, "_rt_priority_prio"),
+                "SCHED_FIFO priority",
+                cs::cc(1.0, 99.0),
+                concat!("real-time priority of ", $name, " (haptic highest)"),
+                u64,
+                rt_priority
+            ),
+            cs::param_u!(
+                concat!($name, "_cpu_index"),
+                "CPU index",
+                cs::cc(0.0, 1023.0),
+                concat!("CPU the ", $name, " loop is pinned to"),
+                u64,
+                cpu
+            ),
+            cs::param_u!(
+                concat!($name, "_watchdog_ms"),
+                "ms",
+                cs::cc(100.0, 600_000.0),
+                concat!("systemd WatchdogSec of ", $name, "; pinged at half of it"),
+                u64,
+                watchdog_ms
+            ),
         ]
     };
 }
 
-/// The sections, in file order.
-pub const SECTIONS: [&str; 11] = [
-    "haptic",
-    "trajectory",
-    "avoidance",
-    "controller",
-    "vehicle",
-    "laser",
-    "autopilot",
-    "loops",
-    "devices",
-    "keys",
-    "domains",
+/// `[loops]`, indexed like [`FLIGHT_SERVICES`].
+const LOOP_ROWS: [&[cs::Param<LoopConfig>]; 5] = [
+    loop_rows!("haptic"),
+    loop_rows!("laser"),
+    loop_rows!("avoidance"),
+    loop_rows!("trajectory"),
+    loop_rows!("controller"),
 ];
 
-/// Every parameter (see the module doc). Ranges are those the structs'
-/// `validate()` enforce; cross-field rules are checked by `validate()`
-/// after loading.
-pub fn schema() -> Vec<Param> {
-    let mut v = vec![
-        // --- haptic (ground station): mapping (3), (10)-(13), (14)
-        pf!(
-            "haptic",
-            "r_star_m",
-            "m",
-            oc(0.0, 0.1),
-            "radius r_* of the position sphere (3)",
-            haptic.r_star_m
-        ),
-        p3!(
-            "haptic",
-            "k_m_mpm",
-            "m/m",
-            oc(0.0, 1000.0),
-            "diagonal of K_m (3): UAV metres per joystick metre (x, y, z)",
-            haptic.k_m
-        ),
-        p3!(
-            "haptic",
-            "k_v_per_s",
-            "1/s",
-            oc(0.0, 10000.0),
-            "diagonal of K_v (3): drift speed of x_c per joystick metre beyond r_*",
-            haptic.k_v
-        ),
-        pf!(
-            "haptic",
-            "k_ob_npm",
-            "N/m",
-            oc(0.0, 20000.0),
-            "spring k of the god-object force (11)",
-            haptic.k_ob_npm
-        ),
-        pf!(
-            "haptic",
-            "delta_ob_n",
-            "N",
-            oc(0.0, 20.0),
-            "saturation of F_ob (11)",
-            haptic.delta_ob_n
-        ),
-        pf!(
-            "haptic",
-            "k1_npm",
-            "N/m",
-            cc(0.0, 1000.0),
-            "gain k_1 of F_err (12)",
-            haptic.k1_npm
-        ),
-        pf!(
-            "haptic",
-            "delta1_n",
-            "N",
-            cc(0.0, 20.0),
-            "saturation of F_err (12)",
-            haptic.delta1_n
-        ),
-        pf!(
-            "haptic",
-            "mem_k_npm",
-            "N/m",
-            cc(0.0, 100000.0),
-            "membrane stiffness (Fig. 5); 0 disables it",
-            haptic.mem_k_npm
-        ),
-        pf!(
-            "haptic",
-            "mem_thickness_m",
-            "m",
-            oc(0.0, 0.02),
-            "membrane shell thickness",
-            haptic.mem_thickness_m
-        ),
-        pf!(
-            "haptic",
-            "mem_rearm_m",
-            "m",
-            r(0.0, false, 0.1, true),
-            "membrane re-arm hysteresis (must be < r_star_m)",
-            haptic.mem_rearm_m
-        ),
-        p3!(
-            "haptic",
-            "lambda1_mpm",
-            "m/m",
-            oc(0.0, 10.0),
-            "diagonal of Lambda_1 (14): joystick metres per UAV metre",
-            haptic.lambda1
-        ),
-        pf!(
-            "haptic",
-            "lambda2_nspm",
-            "N s/m",
-            oc(0.0, 100.0),
-            "gain lambda_2 of (14)",
-            haptic.lambda2
-        ),
-        pf!(
-            "haptic",
-            "device_mass_kg",
-            "kg",
-            oc(0.0, 5.0),
-            "effective end-effector mass M_m of (14)",
-            haptic.device_mass_kg
-        ),
-        pf!(
-            "haptic",
-            "device_gravity_comp_n",
-            "N",
-            cc(0.0, 20.0),
-            "gravity compensation g_m of (14)",
-            haptic.device_gravity_comp_n
-        ),
-        pf!(
-            "haptic",
-            "f_max_n",
-            "N",
-            oc(0.0, 50.0),
-            "saturation of the total device force",
-            haptic.f_max_n
-        ),
-        pf!(
-            "haptic",
-            "ramp_s",
-            "s",
-            cc(0.0, 60.0),
-            "force ramp-in time; 0 disables",
-            haptic.ramp_s
-        ),
-        pf!(
-            "haptic",
-            "break_distance_m",
-            "m",
-            oc(0.0, 100.0),
-            "gap between laser features that breaks a wall segment",
-            haptic.break_distance_m
-        ),
-        pf!(
-            "haptic",
-            "feedback_fade_s",
-            "s",
-            oc(0.0, 10.0),
-            "fade of F_err/F_ob on stale vehicle feedback",
-            haptic.feedback_fade_s
-        ),
-        pf!(
-            "haptic",
-            "dt_max_s",
-            "s",
-            oc(0.0, 1.0),
-            "largest time step integrated in one tick",
-            haptic.dt_max_s
-        ),
-        // --- trajectory (4)-(6)
-        pf!(
-            "trajectory",
-            "v_max_mps",
-            "m/s",
-            oc(0.0, 20.0),
-            "velocity saturation of (4) (Table 1)",
-            trajectory.v_max_mps
-        ),
-        pf!(
-            "trajectory",
-            "a_max_mps2",
-            "m/s^2",
-            oc(0.0, 50.0),
-            "acceleration saturation of (4)",
-            trajectory.a_max_mps2
-        ),
-        pf!(
-            "trajectory",
-            "k_p_per_s2",
-            "1/s^2",
-            oc(0.0, 100.0),
-            "stiffness k_p of (4); k_d = 2 sqrt(k_p)",
-            trajectory.k_p_per_s2
-        ),
-        pf!(
-            "trajectory",
-            "k_ob_per_s",
-            "1/s",
-            oc(0.0, 1000.0),
-            "bandwidth of the obstacle-velocity filter (5)",
-            trajectory.k_ob_per_s
-        ),
-        pf!(
-            "trajectory",
-            "yaw_rate_max_radps",
-            "rad/s",
-            oc(0.0, std::f64::consts::TAU),
-            "yaw reference rate limit",
-            trajectory.yaw_rate_max_radps
-        ),
-        // --- avoidance (7)(8)(23), §4.2, §4.3
-        pf!(
-            "avoidance",
-            "d_star_m",
-            "m",
-            oc(0.0, 20.0),
-            "influence distance d* of (23) (Table 1; > d_crit_m)",
-            avoidance.d_star_m
-        ),
-        pf!(
-            "avoidance",
-            "d_crit_m",
-            "m",
-            oc(0.0, 20.0),
-            "stopping distance d_crit of (23) (Table 1; in (r_u_m, d_star_m))",
-            avoidance.d_crit_m
-        ),
-        pf!(
-            "avoidance",
-            "r_u_m",
-            "m",
-            oc(0.0, 20.0),
-            "vehicle radius r_u of (23) (Table 1; < d_crit_m)",
-            avoidance.r_u_m
-        ),
-        pf!(
-            "avoidance",
-            "v_max_mps",
-            "m/s",
-            oc(0.0, 20.0),
-            "v_max of (23), equal to trajectory.v_max_mps",
-            avoidance.v_max_mps
-        ),
-        pf!(
-            "avoidance",
-            "eps_m",
-            "m",
-            oc(0.0, 20.0),
-            "epsilon of (23) (<= d_crit_m - r_u_m)",
-            avoidance.eps_m
-        ),
-        pf!(
-            "avoidance",
-            "ground_z_m",
-            "m",
-            cc(-1000.0, 1000.0),
-            "ground plane height, NED z",
-            avoidance.ground_z_m
-        ),
-        pf!(
-            "avoidance",
-            "ground_margin_m",
-            "m",
-            cc(0.0, 2.0),
-            "returns this close to the ground are ground hits",
-            avoidance.ground_margin_m
-        ),
-        pf!(
-            "avoidance",
-            "range_min_m",
-            "m",
-            cc(0.0, 1.0),
-            "shortest valid laser range",
-            avoidance.range_min_m
-        ),
-        pf!(
-            "avoidance",
-            "range_max_m",
-            "m",
-            oc(0.0, 100.0),
-            "longest valid laser range (> range_min_m)",
-            avoidance.range_max_m
-        ),
-        pf!(
-            "avoidance",
-            "spike_min_jump_m",
-            "m",
-            cc(0.0, 10.0),
-            "spike filter, absolute part",
-            avoidance.spike_min_jump_m
-        ),
-        pf!(
-            "avoidance",
-            "spike_rel_jump_ratio",
-            "1",
-            cc(0.0, 10.0),
-            "spike filter, relative part (fraction of the range)",
-            avoidance.spike_rel_jump
-        ),
-        pf!(
-            "avoidance",
-            "fov_half_deg",
-            "deg",
-            oc(0.0, 135.0),
-            "blind-spot rule half field of view",
-            avoidance.fov_half_deg
-        ),
-        pf!(
-            "avoidance",
-            "resume_half_deg",
-            "deg",
-            oc(0.0, 135.0),
-            "blind-spot resume half angle (<= fov_half_deg)",
-            avoidance.resume_half_deg
-        ),
-        pf!(
-            "avoidance",
-            "blind_min_displacement_m",
-            "m",
-            cc(0.0, 5.0),
-            "shortest displacement making a blind-spot demand",
-            avoidance.blind_min_displacement_m
-        ),
-        pf!(
-            "avoidance",
-            "blind_position_mode_min_m",
-            "m",
-            cc(0.0, 5.0),
-            "same, while the joystick is inside its sphere",
-            avoidance.blind_position_mode_min_m
-        ),
-        pf!(
-            "avoidance",
-            "blind_fine_speed_mps",
-            "m/s",
-            cc(0.0, 10.0),
-            "reference speed below which positioning is fine",
-            avoidance.blind_fine_speed_mps
-        ),
-        pf!(
-            "avoidance",
-            "blind_memory_s",
-            "s",
-            cc(0.0, 5.0),
-            "memory of features in the rear blind sector; 0 disables",
-            avoidance.blind_memory_s
-        ),
-        pf!(
-            "avoidance",
-            "blind_memory_range_m",
-            "m",
-            cc(0.0, 30.0),
-            "remembered features farther than this are dropped",
-            avoidance.blind_memory_range_m
-        ),
-        // --- controller (24), (18)
-        pf!(
-            "controller",
-            "mass_kg",
-            "kg",
-            oc(0.05, 50.0),
-            "vehicle mass m (default: vehicle.mass_kg)",
-            controller.mass_kg
-        ),
-        pf!(
-            "controller",
-            "k_p_per_s2",
-            "1/s^2",
-            oc(0.0, 100.0),
-            "position gain k_p of (24)",
-            controller.k_p_per_s2
-        ),
-        pf!(
-            "controller",
-            "k_d_per_s",
-            "1/s",
-            oc(0.0, 50.0),
-            "velocity gain k_d of (24)",
-            controller.k_d_per_s
-        ),
-        pf!(
-            "controller",
-            "delta_p_mps2",
-            "m/s^2",
-            oc(0.0, 50.0),
-            "saturation of the position term of (24)",
-            controller.delta_p_mps2
-        ),
-        pf!(
-            "controller",
-            "delta_v_mps2",
-            "m/s^2",
-            oc(0.0, 50.0),
-            "saturation of the velocity term of (24)",
-            controller.delta_v_mps2
-        ),
-        pf!(
-            "controller",
-            "tilt_max_deg",
-            "deg",
-            oc(0.0, 80.0),
-            "tilt cone half-angle",
-            controller.tilt_max_deg
-        ),
-        pf!(
-            "controller",
-            "thrust_max_n",
-            "N",
-            oc(0.0, 10000.0),
-            "maximum total thrust (in (m g, 20 m g]; default from the vehicle)",
-            controller.thrust_max_n
-        ),
-        pf!(
-            "controller",
-            "hover_thrust_norm",
-            "1",
-            cc(0.05, 0.95),
-            "normalised hover thrust for SET_ATTITUDE_TARGET",
-            controller.hover_thrust_norm
-        ),
-        pf!(
-            "controller",
-            "gamma_z_min_mps2",
-            "m/s^2",
-            r(0.5, false, 9.81, true),
-            "least upward specific thrust",
-            controller.gamma_z_min_mps2
-        ),
-        // --- vehicle (2), (15)-(19): the model the simulated world flies
-        pf!(
-            "vehicle",
-            "mass_kg",
-            "kg",
-            oc(0.1, 20.0),
-            "mass m",
-            vehicle.mass_kg
-        ),
-        p3!(
-            "vehicle",
-            "inertia_kgm2",
-            "kg m^2",
-            oc(1e-4, 10.0),
-            "principal moments of inertia (body FRD)",
-            vehicle.inertia_kgm2
-        ),
-        pf!(
-            "vehicle",
-            "c_t_n_per_radps2",
-            "N/(rad/s)^2",
-            oc(1e-8, 1e-3),
-            "rotor thrust coefficient c_T",
-            vehicle.c_t_n_per_radps2
-        ),
-        pf!(
-            "vehicle",
-            "c_q_nm_per_radps2",
-            "N m/(rad/s)^2",
-            oc(1e-10, 1e-4),
-            "rotor drag-torque coefficient c_Q",
-            vehicle.c_q_nm_per_radps2
-        ),
-        pf!(
-            "vehicle",
-            "rotor_min_radps",
-            "rad/s",
-            cc(0.0, 10000.0),
-            "idle rotor speed (< rotor_max_radps)",
-            vehicle.rotor_min_radps
-        ),
-        pf!(
-            "vehicle",
-            "rotor_max_radps",
-            "rad/s",
-            oc(0.0, 10000.0),
-            "maximum rotor speed",
-            vehicle.rotor_max_radps
-        ),
-        pf!(
-            "vehicle",
-            "motor_tau_s",
-            "s",
-            oc(0.001, 0.2),
-            "motor time constant",
-            vehicle.motor_tau_s
-        ),
-        pf!(
-            "vehicle",
-            "rotor_inertia_kgm2",
-            "kg m^2",
-            cc(0.0, 1e-2),
-            "rotor moment of inertia",
-            vehicle.rotor_inertia_kgm2
-        ),
-        pf!(
-            "vehicle",
-            "drag_lin_n_per_mps",
-            "N/(m/s)",
-            cc(0.0, 10.0),
-            "linear drag coefficient",
-            vehicle.drag_lin_n_per_mps
-        ),
-        pf!(
-            "vehicle",
-            "drag_quad_n_per_mps2",
-            "N/(m/s)^2",
-            cc(0.0, 10.0),
-            "quadratic drag coefficient",
-            vehicle.drag_quad_n_per_mps2
-        ),
-        pf!(
-            "vehicle",
-            "rot_drag_nm_per_radps",
-            "N m/(rad/s)",
-            cc(0.0, 1.0),
-            "rotational aerodynamic damping",
-            vehicle.rot_drag_nm_per_radps
-        ),
-        // --- laser driver (SCIP 2.0)
-        pf!(
-            "laser",
-            "stall_periods",
-            "scan periods",
-            cc(1.5, 40.0),
-            "no scan for this long while streaming is a stall",
-            laser.stall_periods
-        ),
-        pf!(
-            "laser",
-            "reply_timeout_s",
-            "s",
-            cc(0.02, 10.0),
-            "longest wait for a command reply",
-            laser.reply_timeout_s
-        ),
-        pu!(
-            "laser",
-            "probe_retries_count",
-            "1",
-            cc(1.0, 20.0),
-            "QT attempts before a silent sensor is a fault",
-            u32,
-            laser.probe_retries
-        ),
-        pu!(
-            "laser",
-            "tm1_rounds_count",
-            "1",
-            cc(1.0, 64.0),
-            "TM1 round trips per clock sync",
-            u32,
-            laser.tm1_rounds
-        ),
-        pf!(
-            "laser",
-            "backoff_initial_s",
-            "s",
-            cc(0.001, 10.0),
-            "first reconnect backoff",
-            laser.backoff_initial_s
-        ),
-        pf!(
-            "laser",
-            "backoff_max_s",
-            "s",
-            cc(0.001, 60.0),
-            "largest reconnect backoff (>= backoff_initial_s)",
-            laser.backoff_max_s
-        ),
-        pu!(
-            "laser",
-            "soft_restarts_before_reopen_count",
-            "1",
-            cc(0.0, 100.0),
-            "protocol faults before the port is reopened",
-            u32,
-            laser.soft_restarts_before_reopen
-        ),
-        pu!(
-            "laser",
-            "cluster_steps",
-            "steps",
-            cc(1.0, 99.0),
-            "MD cluster count",
-            u32,
-            laser.cluster
-        ),
-        pu!(
-            "laser",
-            "timesync_window_scans",
-            "scans",
-            cc(4.0, 2000.0),
-            "scans per arrival-envelope window of the time sync",
-            u32,
-            laser.timesync.window_scans
-        ),
-        pu!(
-            "laser",
-            "timesync_fit_windows",
-            "windows",
-            cc(3.0, 64.0),
-            "windows in the drift/offset fit",
-            u32,
-            laser.timesync.fit_windows
-        ),
-        pf!(
-            "laser",
-            "timesync_min_fit_span_s",
-            "s",
-            cc(0.5, 3600.0),
-            "span the fit must cover before its slope is trusted",
-            laser.timesync.min_fit_span_s
-        ),
-        pf!(
-            "laser",
-            "timesync_max_drift_ppm",
-            "ppm",
-            cc(1.0, 10000.0),
-            "largest believable sensor clock drift",
-            laser.timesync.max_drift_ppm
-        ),
-        pf!(
-            "laser",
-            "timesync_rtt_keep_ms",
-            "ms",
-            cc(0.0, 100.0),
-            "TM1 round trips within this of the fastest are kept",
-            laser.timesync.rtt_keep_ms
-        ),
-        // --- autopilot serial link (MAVLink 2)
-        ps!(
-            "autopilot",
-            "device_path",
-            "autopilot serial device (udev name)",
-            autopilot.path
-        ),
-        pu!(
-            "autopilot",
-            "baud_rate_bps",
-            "bit/s",
-            cc(9600.0, 4.0e6),
-            "baud rate (ignored by USB CDC-ACM)",
-            u32,
-            autopilot.baud_rate
-        ),
-        pf!(
-            "autopilot",
-            "read_timeout_s",
-            "s",
-            cc(0.0, 0.1),
-            "longest wait of one read",
-            autopilot.read_timeout_s
-        ),
-        pf!(
-            "autopilot",
-            "backoff_min_s",
-            "s",
-            cc(0.001, 10.0),
-            "first reconnect delay",
-            autopilot.backoff_min_s
-        ),
-        pf!(
-            "autopilot",
-            "backoff_max_s",
-            "s",
-            cc(0.001, 60.0),
-            "longest reconnect delay (>= backoff_min_s)",
-            autopilot.backoff_max_s
-        ),
-        pu!(
-            "autopilot",
-            "system_id_num",
-            "1",
-            cc(1.0, 255.0),
-            "own MAVLink system id",
-            u8,
-            mavlink.system_id
-        ),
-        pu!(
-            "autopilot",
-            "component_id_num",
-            "1",
-            cc(1.0, 255.0),
-            "own MAVLink component id (191 = onboard computer)",
-            u8,
-            mavlink.component_id
-        ),
-        pu!(
-            "autopilot",
-            "target_system_num",
-            "1",
-            cc(1.0, 255.0),
-            "autopilot system id",
-            u8,
-            mavlink.target_system
-        ),
-        pu!(
-            "autopilot",
-            "target_component_num",
-            "1",
-            cc(1.0, 255.0),
-            "autopilot component id",
-            u8,
-            mavlink.target_component
-        ),
-        pu!(
-            "autopilot",
-            "signing_link_id_num",
-            "1",
-            cc(0.0, 255.0),
-            "MAVLink 2 signing link id",
-            u8,
-            mavlink.signing_link_id
-        ),
-        pf!(
-            "autopilot",
-            "heartbeat_period_s",
-            "s",
-            cc(0.1, 5.0),
-            "HEARTBEAT period",
-            mavlink.heartbeat_period_s
-        ),
-        pf!(
-            "autopilot",
-            "timesync_period_s",
-            "s",
-            cc(0.01, 10.0),
-            "TIMESYNC request period",
-            mavlink.timesync_period_s
-        ),
-        pf!(
-            "autopilot",
-            "timesync_rtt_max_s",
-            "s",
-            cc(0.0005, 1.0),
-            "longest TIMESYNC round trip used",
-            mavlink.timesync_rtt_max_s
-        ),
-        pf!(
-            "autopilot",
-            "link_loss_limit_s",
-            "s",
-            cc(0.005, 10.0),
-            "no valid state for longer is a lost link",
-            mavlink.link_loss_limit_s
-        ),
-        pf!(
-            "autopilot",
-            "attitude_max_skew_s",
-            "s",
-            cc(0.001, 1.0),
-            "largest age difference of attitude and position in one state",
-            mavlink.attitude_max_skew_s
-        ),
-        // --- devices, keys, domains
-        ps!(
-            "devices",
-            "hokuyo_path",
-            "Hokuyo UTM-30LN serial device (udev name)",
-            devices.hokuyo_path
-        ),
-        ps!(
-            "devices",
-            "haptic_device_path",
-            "haptic joystick device",
-            devices.haptic_device_path
-        ),
-        ps!(
-            "keys",
-            "mavlink_signing_key_path",
-            "MAVLink 2 signing key file (32 bytes, mode 0600)",
-            keys.mavlink_signing_key_path
-        ),
-        ps!(
-            "domains",
-            "vehicle_prefix",
-            "iceoryx2 domain (resource prefix) of the vehicle",
-            domains.vehicle_prefix
-        ),
-        ps!(
-            "domains",
-            "ground_prefix",
-            "iceoryx2 domain (resource prefix) of the ground station",
-            domains.ground_prefix
-        ),
+/// `[devices] haptic_device_path` (the laser declares `hokuyo_path`).
+const HAPTIC_DEVICE_PARAMS: &[cs::Param<String>] =
+    &[cs::param_s!("haptic_device_path", "haptic joystick device")];
+
+/// `[domains]`.
+const DOMAIN_PARAMS: &[cs::Param<Domains>] = &[
+    cs::param_s!(
+        "vehicle_prefix",
+        "iceoryx2 domain (resource prefix) of the vehicle",
+        vehicle_prefix
+    ),
+    cs::param_s!(
+        "ground_prefix",
+        "iceoryx2 domain (resource prefix) of the ground station",
+        ground_prefix
+    ),
+];
+
+/// Every section lifted onto [`Config`], in [`SECTIONS`] order, with each
+/// struct's `validate()` as the cross-field check of its section.
+pub fn config_schema() -> cs::Schema<Config> {
+    let mut s = cs::Schema::<Config>::new()
+        .section(
+            HapticParams::SECTION,
+            HapticParams::PARAMS,
+            |c| &c.haptic,
+            |c| &mut c.haptic,
+        )
+        .section(
+            TrajParams::SECTION,
+            TrajParams::PARAMS,
+            |c| &c.trajectory,
+            |c| &mut c.trajectory,
+        )
+        .section(
+            AvoidParams::SECTION,
+            AvoidParams::PARAMS,
+            |c| &c.avoidance,
+            |c| &mut c.avoidance,
+        )
+        .section(
+            CtrlParams::SECTION,
+            CtrlParams::PARAMS,
+            |c| &c.controller,
+            |c| &mut c.controller,
+        )
+        .section(
+            VehicleParams::SECTION,
+            VehicleParams::PARAMS,
+            |c| &c.vehicle,
+            |c| &mut c.vehicle,
+        )
+        .section(
+            DriverParams::SECTION,
+            DriverParams::PARAMS,
+            |c| &c.laser,
+            |c| &mut c.laser,
+        )
+        .section(
+            PortParams::SECTION,
+            PortParams::PARAMS,
+            |c| &c.autopilot,
+            |c| &mut c.autopilot,
+        )
+        .section(
+            LinkParams::SECTION,
+            LinkParams::PARAMS,
+            |c| &c.mavlink,
+            |c| &mut c.mavlink,
+        );
+    type Part = (
+        fn(&Config) -> &LoopConfig,
+        fn(&mut Config) -> &mut LoopConfig,
+    );
+    let loops: [Part; 5] = [
+        (|c| &c.loops[0], |c| &mut c.loops[0]),
+        (|c| &c.loops[1], |c| &mut c.loops[1]),
+        (|c| &c.loops[2], |c| &mut c.loops[2]),
+        (|c| &c.loops[3], |c| &mut c.loops[3]),
+        (|c| &c.loops[4], |c| &mut c.loops[4]),
     ];
-    v.extend(pl!(0, "haptic"));
-    v.extend(pl!(1, "laser"));
-    v.extend(pl!(2, "avoidance"));
-    v.extend(pl!(3, "trajectory"));
-    v.extend(pl!(4, "controller"));
-    v.sort_by_key(|p| {
-        SECTIONS
-            .iter()
-            .position(|s| *s == p.section)
-            .unwrap_or(usize::MAX)
-    });
-    v
-}
-
-/// A rejected configuration: each message is `file:line:col: ...`.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ConfigError {
-    pub messages: Vec<String>,
-}
-
-impl std::fmt::Display for ConfigError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.messages.join("\n"))
+    for (rows, (get, get_mut)) in LOOP_ROWS.into_iter().zip(loops) {
+        s = s.section("loops", rows, get, get_mut);
     }
+    s.section(
+        "devices",
+        laser::driver::DEVICE_PARAMS,
+        |c| &c.devices.hokuyo_path,
+        |c| &mut c.devices.hokuyo_path,
+    )
+    .section(
+        "devices",
+        HAPTIC_DEVICE_PARAMS,
+        |c| &c.devices.haptic_device_path,
+        |c| &mut c.devices.haptic_device_path,
+    )
+    .section(
+        "keys",
+        mavlink_link::key::KEY_PARAMS,
+        |c| &c.keys.mavlink_signing_key_path,
+        |c| &mut c.keys.mavlink_signing_key_path,
+    )
+    .section("domains", DOMAIN_PARAMS, |c| &c.domains, |c| &mut c.domains)
+    .check("haptic", |c| c.haptic.validate())
+    .check("trajectory", |c| c.trajectory.validate())
+    .check("avoidance", |c| c.avoidance.validate())
+    .check("controller", |c| c.controller.validate())
+    .check("vehicle", |c| c.vehicle.validate())
+    .check("laser", |c| c.laser.validate())
+    .check("autopilot", |c| c.autopilot.validate())
+    .check("autopilot", |c| c.mavlink.validate())
 }
 
-impl std::error::Error for ConfigError {}
-
-/// 1-based line and column of byte offset `pos` in `src`.
-pub fn line_col(src: &str, pos: usize) -> (usize, usize) {
-    let pos = pos.min(src.len());
-    let before = &src.as_bytes()[..pos];
-    let line = before.iter().filter(|b| **b == b'\n').count() + 1;
-    let start = before
-        .iter()
-        .rposition(|b| *b == b'\n')
-        .map_or(0, |i| i + 1);
-    let col = String::from_utf8_lossy(&before[start..]).chars().count() + 1;
-    (line, col)
-}
-
-type Sections = BTreeMap<Spanned<String>, Spanned<BTreeMap<Spanned<String>, Spanned<toml::Value>>>>;
-
-fn short(v: &toml::Value) -> String {
-    let s = v.to_string();
-    if s.chars().count() > 40 {
-        format!("{}...", s.chars().take(40).collect::<String>())
-    } else {
-        s
-    }
-}
-
-fn convert(p: &Param, v: &toml::Value) -> Result<Val, String> {
-    let range_err = |x: f64| -> Option<String> {
-        let r = p.range?;
-        (!r.contains(x)).then(|| format!("must be in {r} {}", p.unit))
-    };
-    let wrong = || format!("wrong type: expected {} ({})", p.kind.name(), p.unit);
-    let num = |v: &toml::Value| match v {
-        toml::Value::Float(f) => Some(*f),
-        toml::Value::Integer(i) => Some(*i as f64),
-        _ => None,
-    };
-    match p.kind {
-        Kind::Float => {
-            let x = num(v).ok_or_else(wrong)?;
-            range_err(x).map_or(Ok(Val::F(x)), Err)
-        }
-        Kind::Int => {
-            let toml::Value::Integer(i) = v else {
-                return Err(wrong());
-            };
-            if let Some(e) = range_err(*i as f64) {
-                return Err(e);
-            }
-            u64::try_from(*i).map(Val::U).map_err(|_| wrong())
-        }
-        Kind::Str => match v {
-            toml::Value::String(s) if !s.is_empty() => Ok(Val::S(s.clone())),
-            toml::Value::String(_) => Err("must not be empty".into()),
-            _ => Err(wrong()),
-        },
-        Kind::Float3 => {
-            let toml::Value::Array(a) = v else {
-                return Err(wrong());
-            };
-            if a.len() != 3 {
-                return Err(wrong());
-            }
-            let mut out = [0.0; 3];
-            for (o, e) in out.iter_mut().zip(a) {
-                *o = num(e).ok_or_else(wrong)?;
-                if let Some(e) = range_err(*o) {
-                    return Err(format!("each element {e}"));
-                }
-            }
-            Ok(Val::V3(out))
-        }
-    }
+/// Every parameter (see the module doc), in file order. Ranges are those
+/// the structs' `validate()` enforce; cross-field rules are checked by
+/// `validate()` after loading.
+pub fn schema() -> Vec<Param> {
+    config_schema().into_entries()
 }
 
 /// Parses and validates `src` (named `file` in the messages) over the
 /// defaults. Every problem found is reported, not just the first.
 pub fn load_str(file: &str, src: &str) -> Result<Config, ConfigError> {
-    let at = |pos: usize| {
-        let (l, c) = line_col(src, pos);
-        format!("{file}:{l}:{c}")
-    };
-    let sections: Sections = match toml::from_str(src) {
-        Ok(s) => s,
-        Err(e) => {
-            let pos = e.span().map_or(0, |s| s.start);
-            let mut msg = e.message().to_string();
-            if msg.contains("expected a map") {
-                msg.push_str(" (every key belongs to a [section]: one of ");
-                msg.push_str(&SECTIONS.join(", "));
-                msg.push(')');
-            }
-            return Err(ConfigError {
-                messages: vec![format!("{}: malformed configuration: {msg}", at(pos))],
-            });
-        }
-    };
-    let schema = schema();
+    let doc = Document::parse(file, src)?;
+    let schema = config_schema();
     let mut cfg = Config::default();
-    let mut errs: Vec<(usize, String)> = Vec::new();
-    let mut first_line_of: BTreeMap<&str, usize> = BTreeMap::new();
-    for (sec, table) in &sections {
-        let Some(sec_name) = SECTIONS.iter().find(|s| **s == sec.get_ref().as_str()) else {
-            errs.push((
-                sec.span().start,
-                format!(
-                    "{}: unknown section [{}]; allowed sections: {}",
-                    at(sec.span().start),
-                    sec.get_ref(),
-                    SECTIONS.join(", ")
-                ),
-            ));
-            continue;
-        };
-        first_line_of.insert(sec_name, sec.span().start);
-        for (key, value) in table.get_ref() {
-            let Some(p) = schema
-                .iter()
-                .find(|p| p.section == *sec_name && p.key == key.get_ref().as_str())
-            else {
-                let allowed: Vec<&str> = schema
-                    .iter()
-                    .filter(|p| p.section == *sec_name)
-                    .map(|p| p.key)
-                    .collect();
-                errs.push((
-                    key.span().start,
-                    format!(
-                        "{}: unknown key [{sec_name}] {}; allowed keys: {}",
-                        at(key.span().start),
-                        key.get_ref(),
-                        allowed.join(", ")
-                    ),
-                ));
-                continue;
-            };
-            match convert(p, value.get_ref()) {
-                Ok(v) => (p.set)(&mut cfg, &v),
-                Err(e) => errs.push((
-                    value.span().start,
-                    format!(
-                        "{}: {} = {}: {e}",
-                        at(value.span().start),
-                        p.key,
-                        short(value.get_ref())
-                    ),
-                )),
-            }
-        }
-    }
+    let mut errs = schema.apply_keys(&doc, &mut cfg);
     if errs.is_empty() {
         // Cross-field rules, by the structs' own validation.
-        let checks: [(&str, Result<(), String>); 8] = [
-            ("haptic", cfg.haptic.validate()),
-            ("trajectory", cfg.trajectory.validate()),
-            ("avoidance", cfg.avoidance.validate()),
-            ("controller", cfg.controller.validate()),
-            ("vehicle", cfg.vehicle.validate()),
-            ("laser", cfg.laser.validate()),
-            ("autopilot", cfg.autopilot.validate()),
-            ("autopilot", cfg.mavlink.validate()),
-        ];
-        for (sec, r) in checks {
-            if let Err(e) = r {
-                let pos = first_line_of.get(sec).copied().unwrap_or(0);
-                errs.push((pos, format!("{}: [{sec}]: {e}", at(pos))));
-            }
-        }
+        errs = schema.run_checks(&doc, &cfg);
         for (i, n) in FLIGHT_SERVICES.iter().enumerate() {
             let l = &cfg.loops[i];
             if l.watchdog_ms.saturating_mul(1_000) < l.period_us.saturating_mul(4) {
-                let pos = first_line_of.get("loops").copied().unwrap_or(0);
+                let pos = doc.section_pos("loops").unwrap_or(0);
                 errs.push((
                     pos,
                     format!(
                         "{}: [loops] {n}_watchdog_ms = {}: must be at least 4 loop periods ({} us)",
-                        at(pos),
+                        doc.at(pos),
                         l.watchdog_ms,
                         l.period_us.saturating_mul(4)
                     ),
@@ -1363,15 +366,7 @@ pub fn load_str(file: &str, src: &str) -> Result<Config, ConfigError> {
             }
         }
     }
-    if errs.is_empty() {
-        Ok(cfg)
-    } else {
-        // In file order.
-        errs.sort_by_key(|(pos, _)| *pos);
-        Err(ConfigError {
-            messages: errs.into_iter().map(|(_, m)| m).collect(),
-        })
-    }
+    cs::into_result(errs).map(|()| cfg)
 }
 
 /// Reads and validates a file.
@@ -1381,20 +376,6 @@ pub fn load_file(path: &std::path::Path) -> Result<Config, ConfigError> {
         messages: vec![format!("{name}: cannot read: {e}")],
     })?;
     load_str(&name, &src)
-}
-
-fn fmt_f(x: f64) -> String {
-    // `{:?}` always prints a decimal point or an exponent: a TOML float.
-    format!("{x:?}")
-}
-
-fn fmt_val(v: &Val) -> String {
-    match v {
-        Val::F(x) => fmt_f(*x),
-        Val::U(x) => x.to_string(),
-        Val::S(s) => toml::Value::String(s.clone()).to_string(),
-        Val::V3(a) => format!("[{}, {}, {}]", fmt_f(a[0]), fmt_f(a[1]), fmt_f(a[2])),
-    }
 }
 
 /// Which sections and loops a host profile shows.
@@ -1425,7 +406,6 @@ impl Profile {
 /// The configuration as TOML, every key with a comment giving its
 /// description, unit and range (and the default when the value differs).
 pub fn show(cfg: &Config, profile: Profile) -> String {
-    let defaults = Config::default();
     let mut out = String::new();
     let _ = writeln!(
         out,
@@ -1436,23 +416,7 @@ pub fn show(cfg: &Config, profile: Profile) -> String {
             Profile::Ground => " of the ground station",
         }
     );
-    let mut current = "";
-    for p in schema().iter().filter(|p| profile.has(p)) {
-        if p.section != current {
-            current = p.section;
-            let _ = writeln!(out, "\n[{current}]");
-        }
-        let v = (p.get)(cfg);
-        let d = (p.get)(&defaults);
-        let range = p.range.map_or(String::new(), |r| format!(", range {r}"));
-        let dflt = if v == d {
-            String::new()
-        } else {
-            format!(", default {}", fmt_val(&d))
-        };
-        let _ = writeln!(out, "# {} [{}{range}{dflt}]", p.description, p.unit);
-        let _ = writeln!(out, "{} = {}", p.key, fmt_val(&v));
-    }
+    config_schema().render(&mut out, cfg, &Config::default(), |p| profile.has(p));
     out
 }
 

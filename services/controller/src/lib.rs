@@ -24,6 +24,7 @@
 //!
 //! Everything here is pure: no I/O, no clock, no heap allocation in [`step`].
 
+use haptop_config_schema as cs;
 use haptop_core::{a3, finite3, sat3, v3, UnitQuaternion, Vector3, G_MPS2};
 
 /// Parameters of the position controller (24).
@@ -94,6 +95,82 @@ impl Default for CtrlParams {
             gamma_z_min_mps2: 2.0,
         }
     }
+}
+
+impl CtrlParams {
+    /// The section of the host file these parameters are read from.
+    pub const SECTION: &'static str = "controller";
+
+    /// The `[controller]` section of the host file: each parameter's key
+    /// (ending in its unit), unit, allowed range and description, declared
+    /// once here (`haptop-config` aggregates every section; the service
+    /// binary reads its own with `--config`). Defaults are `Self::default()`.
+    /// Cross-field rules are `validate()`'s.
+    pub const PARAMS: &'static [cs::Param<Self>] = &[
+        cs::param_f!(
+            "mass_kg",
+            "kg",
+            cs::oc(0.05, 50.0),
+            "vehicle mass m (default: vehicle.mass_kg)",
+            mass_kg
+        ),
+        cs::param_f!(
+            "k_p_per_s2",
+            "1/s^2",
+            cs::oc(0.0, 100.0),
+            "position gain k_p of (24)",
+            k_p_per_s2
+        ),
+        cs::param_f!(
+            "k_d_per_s",
+            "1/s",
+            cs::oc(0.0, 50.0),
+            "velocity gain k_d of (24)",
+            k_d_per_s
+        ),
+        cs::param_f!(
+            "delta_p_mps2",
+            "m/s^2",
+            cs::oc(0.0, 50.0),
+            "saturation of the position term of (24)",
+            delta_p_mps2
+        ),
+        cs::param_f!(
+            "delta_v_mps2",
+            "m/s^2",
+            cs::oc(0.0, 50.0),
+            "saturation of the velocity term of (24)",
+            delta_v_mps2
+        ),
+        cs::param_f!(
+            "tilt_max_deg",
+            "deg",
+            cs::oc(0.0, 80.0),
+            "tilt cone half-angle",
+            tilt_max_deg
+        ),
+        cs::param_f!(
+            "thrust_max_n",
+            "N",
+            cs::oc(0.0, 10000.0),
+            "maximum total thrust (in (m g, 20 m g]; default from the vehicle)",
+            thrust_max_n
+        ),
+        cs::param_f!(
+            "hover_thrust_norm",
+            "1",
+            cs::cc(0.05, 0.95),
+            "normalised hover thrust for SET_ATTITUDE_TARGET",
+            hover_thrust_norm
+        ),
+        cs::param_f!(
+            "gamma_z_min_mps2",
+            "m/s^2",
+            cs::r(0.5, false, 9.81, true),
+            "least upward specific thrust",
+            gamma_z_min_mps2
+        ),
+    ];
 }
 
 fn check_range(

@@ -1,5 +1,7 @@
 //! Parameters of the ground-station haptic loop.
 
+use haptop_config_schema as cs;
+
 /// Parameters of the haptic loop: mapping (3), rendering (10)–(13), local
 /// master control (14), and the output stage.
 ///
@@ -102,6 +104,152 @@ impl Default for HapticParams {
             dt_max_s: 0.05,
         }
     }
+}
+
+impl HapticParams {
+    /// The section of the host file these parameters are read from.
+    pub const SECTION: &'static str = "haptic";
+
+    /// The `[haptic]` section of the host file: each parameter's key
+    /// (ending in its unit), unit, allowed range and description, declared
+    /// once here (`haptop-config` aggregates every section; the service
+    /// binary reads its own with `--config`). Defaults are `Self::default()`.
+    /// Cross-field rules are `validate()`'s.
+    pub const PARAMS: &'static [cs::Param<Self>] = &[
+        cs::param_f!(
+            "r_star_m",
+            "m",
+            cs::oc(0.0, 0.1),
+            "radius r_* of the position sphere (3)",
+            r_star_m
+        ),
+        cs::param_3!(
+            "k_m_mpm",
+            "m/m",
+            cs::oc(0.0, 1000.0),
+            "diagonal of K_m (3): UAV metres per joystick metre (x, y, z)",
+            k_m
+        ),
+        cs::param_3!(
+            "k_v_per_s",
+            "1/s",
+            cs::oc(0.0, 10000.0),
+            "diagonal of K_v (3): drift speed of x_c per joystick metre beyond r_*",
+            k_v
+        ),
+        cs::param_f!(
+            "k_ob_npm",
+            "N/m",
+            cs::oc(0.0, 20000.0),
+            "spring k of the god-object force (11)",
+            k_ob_npm
+        ),
+        cs::param_f!(
+            "delta_ob_n",
+            "N",
+            cs::oc(0.0, 20.0),
+            "saturation of F_ob (11)",
+            delta_ob_n
+        ),
+        cs::param_f!(
+            "k1_npm",
+            "N/m",
+            cs::cc(0.0, 1000.0),
+            "gain k_1 of F_err (12)",
+            k1_npm
+        ),
+        cs::param_f!(
+            "delta1_n",
+            "N",
+            cs::cc(0.0, 20.0),
+            "saturation of F_err (12)",
+            delta1_n
+        ),
+        cs::param_f!(
+            "mem_k_npm",
+            "N/m",
+            cs::cc(0.0, 100000.0),
+            "membrane stiffness (Fig. 5); 0 disables it",
+            mem_k_npm
+        ),
+        cs::param_f!(
+            "mem_thickness_m",
+            "m",
+            cs::oc(0.0, 0.02),
+            "membrane shell thickness",
+            mem_thickness_m
+        ),
+        cs::param_f!(
+            "mem_rearm_m",
+            "m",
+            cs::r(0.0, false, 0.1, true),
+            "membrane re-arm hysteresis (must be < r_star_m)",
+            mem_rearm_m
+        ),
+        cs::param_3!(
+            "lambda1_mpm",
+            "m/m",
+            cs::oc(0.0, 10.0),
+            "diagonal of Lambda_1 (14): joystick metres per UAV metre",
+            lambda1
+        ),
+        cs::param_f!(
+            "lambda2_nspm",
+            "N s/m",
+            cs::oc(0.0, 100.0),
+            "gain lambda_2 of (14)",
+            lambda2
+        ),
+        cs::param_f!(
+            "device_mass_kg",
+            "kg",
+            cs::oc(0.0, 5.0),
+            "effective end-effector mass M_m of (14)",
+            device_mass_kg
+        ),
+        cs::param_f!(
+            "device_gravity_comp_n",
+            "N",
+            cs::cc(0.0, 20.0),
+            "gravity compensation g_m of (14)",
+            device_gravity_comp_n
+        ),
+        cs::param_f!(
+            "f_max_n",
+            "N",
+            cs::oc(0.0, 50.0),
+            "saturation of the total device force",
+            f_max_n
+        ),
+        cs::param_f!(
+            "ramp_s",
+            "s",
+            cs::cc(0.0, 60.0),
+            "force ramp-in time; 0 disables",
+            ramp_s
+        ),
+        cs::param_f!(
+            "break_distance_m",
+            "m",
+            cs::oc(0.0, 100.0),
+            "gap between laser features that breaks a wall segment",
+            break_distance_m
+        ),
+        cs::param_f!(
+            "feedback_fade_s",
+            "s",
+            cs::oc(0.0, 10.0),
+            "fade of F_err/F_ob on stale vehicle feedback",
+            feedback_fade_s
+        ),
+        cs::param_f!(
+            "dt_max_s",
+            "s",
+            cs::oc(0.0, 1.0),
+            "largest time step integrated in one tick",
+            dt_max_s
+        ),
+    ];
 }
 
 /// Largest decay rate of the (14) damping, M_m⁻¹(M_m Λ_1 K_v + λ_2 Λ_1⁻¹)

@@ -34,6 +34,7 @@ use crate::codec::{
     self, md_command, parse_digits, DecodeError, Reply, Response, ScanDecoder, Status, MAX_STEPS,
 };
 use crate::timesync::{SyncReport, TimeSync, TimeSyncParams};
+use haptop_config_schema as cs;
 use haptop_core::check_range;
 
 /// Where the driver's actions go: the serial port and the scan publisher.
@@ -109,6 +110,127 @@ impl Default for DriverParams {
             timesync: TimeSyncParams::default(),
         }
     }
+}
+
+/// Where the Hokuyo is found by default: its udev name
+/// (`deploy/99-haptop.rules`).
+pub const DEFAULT_DEVICE_PATH: &str = "/dev/hokuyo";
+
+/// The laser's row of the `[devices]` section, which it shares with the
+/// other services' devices (a `String`: the device path).
+pub const DEVICE_PARAMS: &[cs::Param<String>] = &[cs::param_s!(
+    "hokuyo_path",
+    "Hokuyo UTM-30LN serial device (udev name)"
+)];
+
+impl DriverParams {
+    /// The section of the host file these parameters are read from.
+    pub const SECTION: &'static str = "laser";
+
+    /// The `[laser]` section of the host file: each parameter's key
+    /// (ending in its unit), unit, allowed range and description, declared
+    /// once here (`haptop-config` aggregates every section; the service
+    /// binary reads its own with `--config`). Defaults are `Self::default()`.
+    /// Cross-field rules are `validate()`'s.
+    pub const PARAMS: &'static [cs::Param<Self>] = &[
+        cs::param_f!(
+            "stall_periods",
+            "scan periods",
+            cs::cc(1.5, 40.0),
+            "no scan for this long while streaming is a stall",
+            stall_periods
+        ),
+        cs::param_f!(
+            "reply_timeout_s",
+            "s",
+            cs::cc(0.02, 10.0),
+            "longest wait for a command reply",
+            reply_timeout_s
+        ),
+        cs::param_u!(
+            "probe_retries_count",
+            "1",
+            cs::cc(1.0, 20.0),
+            "QT attempts before a silent sensor is a fault",
+            u32,
+            probe_retries
+        ),
+        cs::param_u!(
+            "tm1_rounds_count",
+            "1",
+            cs::cc(1.0, 64.0),
+            "TM1 round trips per clock sync",
+            u32,
+            tm1_rounds
+        ),
+        cs::param_f!(
+            "backoff_initial_s",
+            "s",
+            cs::cc(0.001, 10.0),
+            "first reconnect backoff",
+            backoff_initial_s
+        ),
+        cs::param_f!(
+            "backoff_max_s",
+            "s",
+            cs::cc(0.001, 60.0),
+            "largest reconnect backoff (>= backoff_initial_s)",
+            backoff_max_s
+        ),
+        cs::param_u!(
+            "soft_restarts_before_reopen_count",
+            "1",
+            cs::cc(0.0, 100.0),
+            "protocol faults before the port is reopened",
+            u32,
+            soft_restarts_before_reopen
+        ),
+        cs::param_u!(
+            "cluster_steps",
+            "steps",
+            cs::cc(1.0, 99.0),
+            "MD cluster count",
+            u32,
+            cluster
+        ),
+        cs::param_u!(
+            "timesync_window_scans",
+            "scans",
+            cs::cc(4.0, 2000.0),
+            "scans per arrival-envelope window of the time sync",
+            u32,
+            timesync.window_scans
+        ),
+        cs::param_u!(
+            "timesync_fit_windows",
+            "windows",
+            cs::cc(3.0, 64.0),
+            "windows in the drift/offset fit",
+            u32,
+            timesync.fit_windows
+        ),
+        cs::param_f!(
+            "timesync_min_fit_span_s",
+            "s",
+            cs::cc(0.5, 3600.0),
+            "span the fit must cover before its slope is trusted",
+            timesync.min_fit_span_s
+        ),
+        cs::param_f!(
+            "timesync_max_drift_ppm",
+            "ppm",
+            cs::cc(1.0, 10000.0),
+            "largest believable sensor clock drift",
+            timesync.max_drift_ppm
+        ),
+        cs::param_f!(
+            "timesync_rtt_keep_ms",
+            "ms",
+            cs::cc(0.0, 100.0),
+            "TM1 round trips within this of the fastest are kept",
+            timesync.rtt_keep_ms
+        ),
+    ];
 }
 
 impl DriverParams {

@@ -8,6 +8,7 @@
 //! others can read authenticates nothing.
 
 use crate::codec::SIGNING_EPOCH_UNIX_S;
+use haptop_config_schema as cs;
 use std::fmt;
 use std::fs;
 use std::io::Write;
@@ -66,6 +67,15 @@ fn hex_val(c: u8) -> Option<u8> {
         _ => None,
     }
 }
+
+/// Where the signing key is installed by default (`deploy/README.md`).
+pub const DEFAULT_KEY_PATH: &str = "/etc/haptop/keys/mavlink.key";
+
+/// The `[keys]` section of the host file (a `String`: the key file's path).
+pub const KEY_PARAMS: &[cs::Param<String>] = &[cs::param_s!(
+    "mavlink_signing_key_path",
+    "MAVLink 2 signing key file (32 bytes, mode 0600)"
+)];
 
 /// Reads a 32-byte signing key from `path`, refusing a file that the group
 /// or others can access (the error names the file and its mode).

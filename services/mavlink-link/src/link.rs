@@ -18,6 +18,7 @@
 
 use crate::codec::{Endpoint, EndpointConfig, Msg, RxCounters, RxFrame};
 use crate::timesync::TimeSync;
+use haptop_config_schema as cs;
 use mavlink::dialects::common::{
     AttitudeTargetTypemask, MavAutopilot, MavModeFlag, MavState, MavType, HEARTBEAT_DATA,
     SET_ATTITUDE_TARGET_DATA, TIMESYNC_DATA,
@@ -96,6 +97,94 @@ impl Default for LinkParams {
             attitude_max_skew_s: 0.02,
         }
     }
+}
+
+impl LinkParams {
+    /// The section of the host file these parameters are read from.
+    pub const SECTION: &'static str = "autopilot";
+
+    /// The `[autopilot]` section of the host file (its MAVLink part; the serial-port part is [`crate::port::PortParams::PARAMS`]): each parameter's key
+    /// (ending in its unit), unit, allowed range and description, declared
+    /// once here (`haptop-config` aggregates every section; the service
+    /// binary reads its own with `--config`). Defaults are `Self::default()`.
+    /// Cross-field rules are `validate()`'s.
+    pub const PARAMS: &'static [cs::Param<Self>] = &[
+        cs::param_u!(
+            "system_id_num",
+            "1",
+            cs::cc(1.0, 255.0),
+            "own MAVLink system id",
+            u8,
+            system_id
+        ),
+        cs::param_u!(
+            "component_id_num",
+            "1",
+            cs::cc(1.0, 255.0),
+            "own MAVLink component id (191 = onboard computer)",
+            u8,
+            component_id
+        ),
+        cs::param_u!(
+            "target_system_num",
+            "1",
+            cs::cc(1.0, 255.0),
+            "autopilot system id",
+            u8,
+            target_system
+        ),
+        cs::param_u!(
+            "target_component_num",
+            "1",
+            cs::cc(1.0, 255.0),
+            "autopilot component id",
+            u8,
+            target_component
+        ),
+        cs::param_u!(
+            "signing_link_id_num",
+            "1",
+            cs::cc(0.0, 255.0),
+            "MAVLink 2 signing link id",
+            u8,
+            signing_link_id
+        ),
+        cs::param_f!(
+            "heartbeat_period_s",
+            "s",
+            cs::cc(0.1, 5.0),
+            "HEARTBEAT period",
+            heartbeat_period_s
+        ),
+        cs::param_f!(
+            "timesync_period_s",
+            "s",
+            cs::cc(0.01, 10.0),
+            "TIMESYNC request period",
+            timesync_period_s
+        ),
+        cs::param_f!(
+            "timesync_rtt_max_s",
+            "s",
+            cs::cc(0.0005, 1.0),
+            "longest TIMESYNC round trip used",
+            timesync_rtt_max_s
+        ),
+        cs::param_f!(
+            "link_loss_limit_s",
+            "s",
+            cs::cc(0.005, 10.0),
+            "no valid state for longer is a lost link",
+            link_loss_limit_s
+        ),
+        cs::param_f!(
+            "attitude_max_skew_s",
+            "s",
+            cs::cc(0.001, 1.0),
+            "largest age difference of attitude and position in one state",
+            attitude_max_skew_s
+        ),
+    ];
 }
 
 impl LinkParams {

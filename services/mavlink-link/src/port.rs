@@ -7,6 +7,7 @@
 //! open or a disconnect is kept as a `String` (transition paths only).
 
 use crate::link::Link;
+use haptop_config_schema as cs;
 use serialport::{SerialPort, TTYPort};
 use std::io::{self, Read, Write};
 use std::os::fd::AsRawFd;
@@ -42,6 +43,53 @@ impl Default for PortParams {
             backoff_max_s: 2.0,
         }
     }
+}
+
+/// The autopilot's udev name (`deploy/99-haptop.rules`): the device of
+/// the host file's `[autopilot] device_path` by default.
+pub const DEFAULT_AUTOPILOT_PATH: &str = "/dev/autopilot";
+
+impl PortParams {
+    /// The section of the host file these parameters are read from.
+    pub const SECTION: &'static str = "autopilot";
+
+    /// The `[autopilot]` section of the host file (its serial-port part; the MAVLink part is [`crate::LinkParams::PARAMS`]): each parameter's key
+    /// (ending in its unit), unit, allowed range and description, declared
+    /// once here (`haptop-config` aggregates every section; the service
+    /// binary reads its own with `--config`). Defaults are `Self::default()`.
+    /// Cross-field rules are `validate()`'s.
+    pub const PARAMS: &'static [cs::Param<Self>] = &[
+        cs::param_s!("device_path", "autopilot serial device (udev name)", path),
+        cs::param_u!(
+            "baud_rate_bps",
+            "bit/s",
+            cs::cc(9600.0, 4.0e6),
+            "baud rate (ignored by USB CDC-ACM)",
+            u32,
+            baud_rate
+        ),
+        cs::param_f!(
+            "read_timeout_s",
+            "s",
+            cs::cc(0.0, 0.1),
+            "longest wait of one read",
+            read_timeout_s
+        ),
+        cs::param_f!(
+            "backoff_min_s",
+            "s",
+            cs::cc(0.001, 10.0),
+            "first reconnect delay",
+            backoff_min_s
+        ),
+        cs::param_f!(
+            "backoff_max_s",
+            "s",
+            cs::cc(0.001, 60.0),
+            "longest reconnect delay (>= backoff_min_s)",
+            backoff_max_s
+        ),
+    ];
 }
 
 impl PortParams {

@@ -10,6 +10,7 @@
 //! The numbers of the vehicle live in one place, [`VehicleParams::flybox`].
 
 use controller::CtrlParams;
+use haptop_config_schema as cs;
 use haptop_core::{a3, finite3, v3, Matrix3, UnitQuaternion, Vector3, G_MPS2};
 use nalgebra::Quaternion;
 
@@ -85,6 +86,90 @@ impl Default for VehicleParams {
     fn default() -> Self {
         Self::flybox()
     }
+}
+
+impl VehicleParams {
+    /// The section of the host file these parameters are read from.
+    pub const SECTION: &'static str = "vehicle";
+
+    /// The `[vehicle]` section of the host file: each parameter's key
+    /// (ending in its unit), unit, allowed range and description, declared
+    /// once here (`haptop-config` aggregates every section; the service
+    /// binary reads its own with `--config`). Defaults are `Self::default()`.
+    /// Cross-field rules are `validate()`'s.
+    pub const PARAMS: &'static [cs::Param<Self>] = &[
+        cs::param_f!("mass_kg", "kg", cs::oc(0.1, 20.0), "mass m", mass_kg),
+        cs::param_3!(
+            "inertia_kgm2",
+            "kg m^2",
+            cs::oc(1e-4, 10.0),
+            "principal moments of inertia (body FRD)",
+            inertia_kgm2
+        ),
+        cs::param_f!(
+            "c_t_n_per_radps2",
+            "N/(rad/s)^2",
+            cs::oc(1e-8, 1e-3),
+            "rotor thrust coefficient c_T",
+            c_t_n_per_radps2
+        ),
+        cs::param_f!(
+            "c_q_nm_per_radps2",
+            "N m/(rad/s)^2",
+            cs::oc(1e-10, 1e-4),
+            "rotor drag-torque coefficient c_Q",
+            c_q_nm_per_radps2
+        ),
+        cs::param_f!(
+            "rotor_min_radps",
+            "rad/s",
+            cs::cc(0.0, 10000.0),
+            "idle rotor speed (< rotor_max_radps)",
+            rotor_min_radps
+        ),
+        cs::param_f!(
+            "rotor_max_radps",
+            "rad/s",
+            cs::oc(0.0, 10000.0),
+            "maximum rotor speed",
+            rotor_max_radps
+        ),
+        cs::param_f!(
+            "motor_tau_s",
+            "s",
+            cs::oc(0.001, 0.2),
+            "motor time constant",
+            motor_tau_s
+        ),
+        cs::param_f!(
+            "rotor_inertia_kgm2",
+            "kg m^2",
+            cs::cc(0.0, 1e-2),
+            "rotor moment of inertia",
+            rotor_inertia_kgm2
+        ),
+        cs::param_f!(
+            "drag_lin_n_per_mps",
+            "N/(m/s)",
+            cs::cc(0.0, 10.0),
+            "linear drag coefficient",
+            drag_lin_n_per_mps
+        ),
+        cs::param_f!(
+            "drag_quad_n_per_mps2",
+            "N/(m/s)^2",
+            cs::cc(0.0, 10.0),
+            "quadratic drag coefficient",
+            drag_quad_n_per_mps2
+        ),
+        cs::param_f!(
+            "rot_drag_nm_per_radps",
+            "N m/(rad/s)",
+            cs::cc(0.0, 1.0),
+            "rotational aerodynamic damping",
+            rot_drag_nm_per_radps
+        ),
+    ];
 }
 
 fn range_err(name: &str, v: f64, allowed: &str) -> String {

@@ -19,6 +19,7 @@
 //! [`TrajectoryGenerator::step`]. The in-process simulator and the process shell
 //! call the same function.
 
+use haptop_config_schema as cs;
 use haptop_core::{a3, finite3, sat3, v3, wrap_pi, Vector3};
 
 /// Largest time step \[s\] integrated in one call. A longer `dt_s` (a stalled
@@ -79,6 +80,54 @@ impl Default for TrajParams {
             yaw_rate_max_radps: 0.8,
         }
     }
+}
+
+impl TrajParams {
+    /// The section of the host file these parameters are read from.
+    pub const SECTION: &'static str = "trajectory";
+
+    /// The `[trajectory]` section of the host file: each parameter's key
+    /// (ending in its unit), unit, allowed range and description, declared
+    /// once here (`haptop-config` aggregates every section; the service
+    /// binary reads its own with `--config`). Defaults are `Self::default()`.
+    /// Cross-field rules are `validate()`'s.
+    pub const PARAMS: &'static [cs::Param<Self>] = &[
+        cs::param_f!(
+            "v_max_mps",
+            "m/s",
+            cs::oc(0.0, 20.0),
+            "velocity saturation of (4) (Table 1)",
+            v_max_mps
+        ),
+        cs::param_f!(
+            "a_max_mps2",
+            "m/s^2",
+            cs::oc(0.0, 50.0),
+            "acceleration saturation of (4)",
+            a_max_mps2
+        ),
+        cs::param_f!(
+            "k_p_per_s2",
+            "1/s^2",
+            cs::oc(0.0, 100.0),
+            "stiffness k_p of (4); k_d = 2 sqrt(k_p)",
+            k_p_per_s2
+        ),
+        cs::param_f!(
+            "k_ob_per_s",
+            "1/s",
+            cs::oc(0.0, 1000.0),
+            "bandwidth of the obstacle-velocity filter (5)",
+            k_ob_per_s
+        ),
+        cs::param_f!(
+            "yaw_rate_max_radps",
+            "rad/s",
+            cs::oc(0.0, std::f64::consts::TAU),
+            "yaw reference rate limit",
+            yaw_rate_max_radps
+        ),
+    ];
 }
 
 /// `Ok` when `v` is finite and in `(lo, hi]`, else a message naming the field.
