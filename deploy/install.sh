@@ -41,19 +41,26 @@ fi
 install -d "$DESTDIR$PREFIX/bin" "$units" "$conf" "$conf/keys" \
   "$DESTDIR/etc/udev/rules.d" "$DESTDIR$PREFIX/share/doc/haptop"
 install -m 0755 "$BIN_DIR/haptop" "$DESTDIR$PREFIX/bin/haptop"
-for s in $services; do
-  install -m 0755 "$BIN_DIR/haptop-$s" "$DESTDIR$PREFIX/bin/haptop-$s"
-  install -m 0644 "$here/haptop@$s.service" "$units/haptop@$s.service"
-done
-install -m 0644 "$here/haptop.target" "$here/haptop-$profile.target" "$units/"
-install -m 0644 "$here/99-haptop.rules" "$DESTDIR/etc/udev/rules.d/99-haptop.rules"
-install -m 0644 "$here/README.md" "$DESTDIR$PREFIX/share/doc/haptop/README.md"
-
 # Keep an existing host configuration; check it either way.
 if [ ! -e "$conf/$profile.toml" ]; then
   install -m 0644 "$here/$profile.toml" "$conf/$profile.toml"
 fi
 "$BIN_DIR/haptop" config check "$conf/$profile.toml"
+
+# The units, generated from the host file (its [loops], [devices] and
+# [domains]; each service reads its own parameters from the file with
+# --config /etc/haptop/$profile.toml). With the shipped host file they are
+# the committed deploy/haptop@*.service.
+gen=$(mktemp -d)
+trap 'rm -rf "$gen"' EXIT
+"$BIN_DIR/haptop" config units "$gen" --config "$conf/$profile.toml" >/dev/null
+for s in $services; do
+  install -m 0755 "$BIN_DIR/haptop-$s" "$DESTDIR$PREFIX/bin/haptop-$s"
+  install -m 0644 "$gen/haptop@$s.service" "$units/haptop@$s.service"
+done
+install -m 0644 "$here/haptop.target" "$here/haptop-$profile.target" "$units/"
+install -m 0644 "$here/99-haptop.rules" "$DESTDIR/etc/udev/rules.d/99-haptop.rules"
+install -m 0644 "$here/README.md" "$DESTDIR$PREFIX/share/doc/haptop/README.md"
 if [ -z "$DESTDIR" ]; then
   chown -R root:haptop "$conf"
   chmod 0750 "$conf/keys"

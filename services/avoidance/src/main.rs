@@ -124,9 +124,18 @@ impl ServiceShell for AvoidanceShell {
 }
 
 fn main() -> ExitCode {
-    haptop_runtime::service_main("avoidance", DEFAULT_VEHICLE_PREFIX, |node| {
-        AvoidanceShell::new(node, AvoidParams::default())
-    })
+    let schema = haptop_config_schema::Schema::single(
+        AvoidParams::SECTION,
+        AvoidParams::PARAMS,
+        AvoidParams::validate,
+    );
+    haptop_runtime::service_main(
+        "avoidance",
+        DEFAULT_VEHICLE_PREFIX,
+        &schema,
+        AvoidParams::default(),
+        |node, params| AvoidanceShell::new(node, params),
+    )
 }
 
 #[cfg(test)]

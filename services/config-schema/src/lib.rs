@@ -448,6 +448,18 @@ impl<R: 'static> Schema<R> {
         }
     }
 
+    /// The schema of one struct that is one whole section, with its
+    /// `validate()`: what most services read.
+    pub fn single(
+        section: &'static str,
+        params: &'static [Param<R>],
+        validate: fn(&R) -> Result<(), String>,
+    ) -> Self {
+        Self::new()
+            .section(section, params, |r| r, |r| r)
+            .check(section, validate)
+    }
+
     /// Adds the rows `params` of struct `T` to `section`, reached in `R`
     /// through `part`/`part_mut`. A section may be made of several parts.
     pub fn section<T: 'static>(

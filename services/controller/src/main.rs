@@ -21,7 +21,13 @@
 //! the setpoint is stale; 0 before any), so that the world can measure the
 //! scan → SET_ATTITUDE_TARGET latency as `written_ns − scan_t_ns`.
 //!
-//! # Over MAVLink (`--autopilot PATH [--mavlink-key FILE]`, issue 4)
+//! # Parameters (`--config FILE`, `--print-config`)
+//!
+//! `[controller]`, `[autopilot]` (serial port and MAVLink link) and `[keys]
+//! mavlink_signing_key_path` of the host file, over the compiled-in
+//! defaults; `--autopilot PATH` and `--mavlink-key FILE` win over the file.
+//!
+//! # Over MAVLink (`--mavlink` or `--autopilot PATH`, `[--mavlink-key FILE]`, issue 4)
 //!
 //! The vehicle state comes from the autopilot's MAVLink 2 stream on the
 //! serial device PATH ([`mavlink_link::Link`] through
@@ -36,13 +42,17 @@
 //! Link loss (no valid state for longer than `link_loss_limit_s`, 0.1 s) is
 //! `fault::DEVICE_STALE | VEHICLE_STALE` in the health sample, and the
 //! controller stops sending targets (the autopilot's offboard-loss failsafe
-//! then holds a level hover). Without `--autopilot`: iceoryx2 only.
+//! then holds a level hover). `--mavlink` uses the host file's `[autopilot]
+//! device_path`. Without `--mavlink`/`--autopilot`: iceoryx2 only. With
+//! `--config`, the signing key (`[keys]`) is required; without, frames are
+//! signed only with `--mavlink-key`.
 //!
 //! Vehicle numbers: `CtrlParams::default()` (1.5 kg, T_max 26.5 N, equal to
-//! `sim::vehicle::VehicleParams::flybox().ctrl_params()`) until the config
-//! file provides the real vehicle's.
+//! `sim::vehicle::VehicleParams::flybox().ctrl_params()`) until the host
+//! file (`--config`) provides the real vehicle's.
 
 use controller::{AttitudeTarget, Controller, CtrlInput, CtrlParams};
+use haptop_config_schema::Schema;
 use haptop_runtime::{checks, CycleResult, IpcNode, Pub, ServiceShell, Sub};
 use ipc_types::{fault, AttitudeCommand, TrajectorySetpoint, VehicleState, DEFAULT_VEHICLE_PREFIX};
 use mavlink_link::port::{exchange, PortParams, SerialLink};
@@ -80,15 +90,17 @@ pub struct Mav {
 impl Mav {
     /// Opens the `VehicleState` publisher; the port opens (and reopens) in
     /// the cycle with backoff. `key`: the signing key (None: unsigned, bench).
-    pub fn new(node: &IpcNode, device: &str, key: Option<[u8; 32]>) -> Result<Self, String> {
-        let port = SerialLink::new(PortParams {
-            path: device.to_string(),
-            ..PortParams::default()
-        })?;
+    pub fn new(
+        node: &IpcNode,
+        port: PortParams,
+        link: LinkParams,
+        key: Option<[u8; 32]>,
+    ) -> Result<Self, String> {
+        let port = SerialLink::new(port)?;
         let base = mavlink_link::key::signing_base_10us(haptop_runtime::now_ns());
         Ok(Self {
             port,
-            link: Link::new(LinkParams::default(), key, base)?,
+            link: Link::new(link, key, base)?,
             state_out: Pub::new(node).map_err(|e| e.to_string())?,
             last_seq: 0,
             sent: 0,
@@ -309,18 +321,30 @@ impl ServiceShell for ControllerShell {
     }
 }
 
-/// `--autopilot PATH` and `--mavlink-key FILE`, taken out of the argv; the
-/// rest is the common service command line.
+/// `--mavlink`, `--autopilot PATH` and `--mavlink-key FILE`, taken out of
+/// the argv; the rest is the common service command line.
 struct DeviceArgs {
+    mavlink: bool,
     autopilot: Option<String>,
     key: Option<PathBuf>,
     rest: Vec<String>,
 }
 
-const DEVICE_USAGE: &str = "[--autopilot PATH [--mavlink-key FILE]]";
+const DEVICE_USAGE: &str = "       [--mavlink | --autopilot PATH] [--mavlink-key FILE]
+
+  --mavlink           talk to the autopilot over MAVLink 2 on the host file's
+                      [autopilot] device_path (default /dev/autopilot), with
+                      its [autopilot] port and link parameters
+  --autopilot PATH    the same on the serial device PATH: overrides
+                      [autopilot] device_path (the flag wins)
+  --mavlink-key FILE  sign with the 32-byte key in FILE: overrides [keys]
+                      mavlink_signing_key_path. With --config the file's key
+                      is required; without either, frames are unsigned (bench)
+  Without --mavlink/--autopilot: the vehicle state comes over iceoryx2.";
 
 fn split_device_args(args: impl IntoIterator<Item = String>) -> Result<DeviceArgs, String> {
     let mut d = DeviceArgs {
+        mavlink: false,
         autopilot: None,
         key: None,
         rest: Vec::new(),
@@ -328,6 +352,7 @@ fn split_device_args(args: impl IntoIterator<Item = String>) -> Result<DeviceArg
     let mut it = args.into_iter();
     while let Some(a) = it.next() {
         match a.as_str() {
+            "--mavlink" => d.mavlink = true,
             "--autopilot" => {
                 d.autopilot = Some(it.next().ok_or("--autopilot needs a PATH")?);
             }
@@ -339,10 +364,69 @@ fn split_device_args(args: impl IntoIterator<Item = String>) -> Result<DeviceArg
             _ => d.rest.push(a),
         }
     }
-    if d.key.is_some() && d.autopilot.is_none() {
-        return Err("--mavlink-key needs --autopilot PATH".into());
+    if d.key.is_some() && d.autopilot.is_none() && !d.mavlink {
+        return Err("--mavlink-key needs --mavlink or --autopilot PATH".into());
     }
     Ok(d)
+}
+
+/// What the controller reads from the host file.
+#[derive(Debug, Clone, PartialEq)]
+struct ControllerConfig {
+    /// `[controller]`.
+    ctrl: CtrlParams,
+    /// `[autopilot]`, its serial-port part.
+    port: PortParams,
+    /// `[autopilot]`, its MAVLink part.
+    link: LinkParams,
+    /// `[keys] mavlink_signing_key_path` (`[keys]` is shared).
+    key_path: String,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        Self {
+            ctrl: CtrlParams::default(),
+            port: PortParams {
+                path: mavlink_link::port::DEFAULT_AUTOPILOT_PATH.into(),
+                ..PortParams::default()
+            },
+            link: LinkParams::default(),
+            key_path: mavlink_link::key::DEFAULT_KEY_PATH.into(),
+        }
+    }
+}
+
+fn config_schema() -> Schema<ControllerConfig> {
+    Schema::<ControllerConfig>::new()
+        .section(
+            CtrlParams::SECTION,
+            CtrlParams::PARAMS,
+            |c| &c.ctrl,
+            |c| &mut c.ctrl,
+        )
+        .section(
+            PortParams::SECTION,
+            PortParams::PARAMS,
+            |c| &c.port,
+            |c| &mut c.port,
+        )
+        .section(
+            LinkParams::SECTION,
+            LinkParams::PARAMS,
+            |c| &c.link,
+            |c| &mut c.link,
+        )
+        .section(
+            "keys",
+            mavlink_link::key::KEY_PARAMS,
+            |c| &c.key_path,
+            |c| &mut c.key_path,
+        )
+        .shared("keys")
+        .check(CtrlParams::SECTION, |c| c.ctrl.validate())
+        .check(PortParams::SECTION, |c| c.port.validate())
+        .check(LinkParams::SECTION, |c| c.link.validate())
 }
 
 fn main() -> ExitCode {
@@ -351,35 +435,62 @@ fn main() -> ExitCode {
         Ok(d) => d,
         Err(e) => {
             eprintln!(
-                "haptop-{name}: {e}\n{} {DEVICE_USAGE}",
+                "haptop-{name}: {e}\n{}\n{DEVICE_USAGE}",
                 haptop_runtime::cli::usage(name, DEFAULT_VEHICLE_PREFIX)
             );
             return ExitCode::from(2);
         }
     };
-    if dev.autopilot.is_none() {
-        return haptop_runtime::service_main(name, DEFAULT_VEHICLE_PREFIX, |node| {
-            ControllerShell::new(node, CtrlParams::default())
-        });
-    }
-    // service_main's steps with the MAVLink link added.
     let args = match haptop_runtime::cli::parse_service_args(name, DEFAULT_VEHICLE_PREFIX, dev.rest)
     {
         Ok(a) => a,
         Err(e) => {
-            eprintln!("haptop-{name}: {e} {DEVICE_USAGE}");
+            eprintln!("haptop-{name}: {e}\n{DEVICE_USAGE}");
             return ExitCode::from(2);
         }
     };
-    let key = match &dev.key {
-        Some(k) => match mavlink_link::key::load_key(k) {
+    let schema = config_schema();
+    let defaults = ControllerConfig::default();
+    let mut cfg =
+        match haptop_runtime::config::load(&schema, defaults.clone(), args.config.as_deref()) {
+            Ok(c) => c,
+            Err(e) => {
+                eprintln!("{e}");
+                return ExitCode::from(1);
+            }
+        };
+    // The flags win over the file.
+    if let Some(p) = &dev.autopilot {
+        cfg.port.path = p.clone();
+    }
+    if let Some(k) = &dev.key {
+        cfg.key_path = k.display().to_string();
+    }
+    if args.print_config {
+        print!(
+            "{}",
+            haptop_runtime::config::render(name, &schema, &cfg, &defaults, args.config.as_deref())
+        );
+        return ExitCode::SUCCESS;
+    }
+    if !dev.mavlink && dev.autopilot.is_none() {
+        let ctrl = cfg.ctrl;
+        return haptop_runtime::run_service(name, &args.domain, |node| {
+            ControllerShell::new(node, ctrl)
+        });
+    }
+    // service_main's steps with the MAVLink link added.
+    let signed = dev.key.is_some() || args.config.is_some();
+    let key = if signed {
+        match mavlink_link::key::load_key(std::path::Path::new(&cfg.key_path)) {
             Ok(k) => Some(k),
             Err(e) => {
                 eprintln!("haptop-{name}: {e}");
                 return ExitCode::from(2);
             }
-        },
-        None => None,
+        }
+    } else {
+        None
     };
     let Some((_, spec)) = ipc_types::service_by_name(name) else {
         eprintln!("haptop-{name}: not in ipc_types::SERVICES");
@@ -396,9 +507,9 @@ fn main() -> ExitCode {
             return ExitCode::from(1);
         }
     };
-    let device = dev.autopilot.unwrap_or_default();
-    let mut shell = match Mav::new(&node, &device, key)
-        .and_then(|m| Ok(ControllerShell::new(&node, CtrlParams::default())?.with_mavlink(m)))
+    let device = cfg.port.path.clone();
+    let mut shell = match Mav::new(&node, cfg.port, cfg.link, key)
+        .and_then(|m| Ok(ControllerShell::new(&node, cfg.ctrl)?.with_mavlink(m)))
     {
         Ok(s) => s,
         Err(e) => {
@@ -408,11 +519,7 @@ fn main() -> ExitCode {
     };
     eprintln!(
         "haptop-{name}: autopilot over MAVLink 2 on {device} ({})",
-        if dev.key.is_some() {
-            "signed"
-        } else {
-            "unsigned"
-        }
+        if signed { "signed" } else { "unsigned" }
     );
     let r = haptop_runtime::run_periodic(spec, &node, |now| shell.cycle(now));
     if let Some(m) = shell.mav.as_ref() {
@@ -696,7 +803,11 @@ mod tests {
         let mut cmd = Sub::<AttitudeCommand>::new(&world).expect("sub");
         let pty = mavlink_link::pty::Pty::open().expect("pty");
         let dev = pty.slave_path().display().to_string();
-        let mav = Mav::new(&node, &dev, None).expect("mav");
+        let port = PortParams {
+            path: dev.clone(),
+            ..PortParams::default()
+        };
+        let mav = Mav::new(&node, port, LinkParams::default(), None).expect("mav");
         let mut shell = ControllerShell::new(&node, CtrlParams::default())
             .expect("shell")
             .with_mavlink(mav);
@@ -863,7 +974,11 @@ mod tests {
         let mut vs_sub = Sub::<VehicleState>::new(&world).expect("sub");
         let pty = mavlink_link::pty::Pty::open().expect("pty");
         let dev = pty.slave_path().display().to_string();
-        let mav = Mav::new(&node, &dev, Some(KEY)).expect("mav");
+        let port = PortParams {
+            path: dev.clone(),
+            ..PortParams::default()
+        };
+        let mav = Mav::new(&node, port, LinkParams::default(), Some(KEY)).expect("mav");
         let mut shell = ControllerShell::new(&node, CtrlParams::default())
             .expect("shell")
             .with_mavlink(mav);

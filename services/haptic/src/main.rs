@@ -330,9 +330,18 @@ impl ServiceShell for HapticShell {
 }
 
 fn main() -> ExitCode {
-    haptop_runtime::service_main("haptic", DEFAULT_GROUND_PREFIX, |node| {
-        HapticShell::new(node, HapticParams::default(), VEHICLE_WAIT_MS)
-    })
+    let schema = haptop_config_schema::Schema::single(
+        HapticParams::SECTION,
+        HapticParams::PARAMS,
+        HapticParams::validate,
+    );
+    haptop_runtime::service_main(
+        "haptic",
+        DEFAULT_GROUND_PREFIX,
+        &schema,
+        HapticParams::default(),
+        |node, params| HapticShell::new(node, params, VEHICLE_WAIT_MS),
+    )
 }
 
 #[cfg(test)]

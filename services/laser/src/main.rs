@@ -7,8 +7,14 @@
 //!
 //! ```text
 //! haptop-laser --device /dev/ttyACM0 --domain uav
+//! haptop-laser --config /etc/haptop/vehicle.toml --domain haptop_uav_
 //! ```
+//!
+//! With `--config FILE` the driver's parameters come from `[laser]` and the
+//! device from `[devices] hokuyo_path` of the host file; `--device` wins
+//! over the file. `--print-config` prints the effective parameters.
 
+use haptop_config_schema::Schema;
 use haptop_runtime::{
     health::LoopStats, ipc::Pub, now_ns, open_node, periodic::Tick, rt, shutdown, HEALTH_PERIOD_NS,
 };
@@ -18,37 +24,86 @@ use laser::port::{run, PortHooks, PortOptions};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-const USAGE: &str = "usage: haptop-laser --device PATH [--domain PREFIX]
+const USAGE: &str =
+    "usage: haptop-laser [--device PATH] [--config FILE] [--print-config] [--domain PREFIX]
 
 Drives a Hokuyo UTM-30LN (SCIP 2.0) on the serial device PATH (a USB
 CDC-ACM port such as /dev/ttyACM0, or the pty symlink of `haptop emulate
 laser`) and publishes its scans on the iceoryx2 domain PREFIX (default: uav).
 
-  --device PATH    serial device of the sensor (required)
+  --device PATH    serial device of the sensor; overrides the host file's
+                   [devices] hokuyo_path (the flag wins). Required without
+                   --config
+  --config FILE    read [laser] and [devices] hokuyo_path from the host file
+                   FILE (e.g. /etc/haptop/vehicle.toml); any error refuses the
+                   start with file:line:col. Without it: the compiled-in
+                   defaults
+  --print-config   print the effective parameters as TOML and exit
   --domain PREFIX  iceoryx2 domain prefix (default uav)
   -h, --help       this help";
 
 struct Args {
-    device: PathBuf,
+    device: Option<PathBuf>,
     domain: String,
+    config: Option<PathBuf>,
+    print_config: bool,
 }
 
 fn parse_args() -> Result<Args, String> {
-    let mut device = None;
-    let mut domain = "uav".to_string();
+    let mut a = Args {
+        device: None,
+        domain: "uav".to_string(),
+        config: None,
+        print_config: false,
+    };
     let mut it = std::env::args().skip(1);
-    while let Some(a) = it.next() {
-        match a.as_str() {
-            "--device" => device = Some(PathBuf::from(it.next().ok_or("--device needs a PATH")?)),
-            "--domain" => domain = it.next().ok_or("--domain needs a PREFIX")?,
+    while let Some(arg) = it.next() {
+        match arg.as_str() {
+            "--device" => a.device = Some(PathBuf::from(it.next().ok_or("--device needs a PATH")?)),
+            "--domain" => a.domain = it.next().ok_or("--domain needs a PREFIX")?,
+            "--config" => a.config = Some(PathBuf::from(it.next().ok_or("--config needs a FILE")?)),
+            "--print-config" => a.print_config = true,
             "-h" | "--help" => return Err(String::new()),
             other => return Err(format!("unknown argument {other:?}")),
         }
     }
-    Ok(Args {
-        device: device.ok_or("--device PATH is required")?,
-        domain,
-    })
+    Ok(a)
+}
+
+/// What the laser reads from the host file.
+#[derive(Debug, Clone, PartialEq)]
+struct LaserConfig {
+    /// `[laser]`.
+    driver: DriverParams,
+    /// `[devices] hokuyo_path` (`[devices]` is shared with other services).
+    hokuyo_path: String,
+}
+
+impl Default for LaserConfig {
+    fn default() -> Self {
+        Self {
+            driver: DriverParams::default(),
+            hokuyo_path: laser::driver::DEFAULT_DEVICE_PATH.into(),
+        }
+    }
+}
+
+fn config_schema() -> Schema<LaserConfig> {
+    Schema::<LaserConfig>::new()
+        .section(
+            DriverParams::SECTION,
+            DriverParams::PARAMS,
+            |c| &c.driver,
+            |c| &mut c.driver,
+        )
+        .section(
+            "devices",
+            laser::driver::DEVICE_PARAMS,
+            |c| &c.hokuyo_path,
+            |c| &mut c.hokuyo_path,
+        )
+        .shared("devices")
+        .check(DriverParams::SECTION, |c| c.driver.validate())
 }
 
 /// Publishes scans and the health sample.
@@ -135,6 +190,38 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    let schema = config_schema();
+    let defaults = LaserConfig::default();
+    let mut cfg =
+        match haptop_runtime::config::load(&schema, defaults.clone(), args.config.as_deref()) {
+            Ok(c) => c,
+            Err(e) => {
+                eprintln!("{e}");
+                return ExitCode::FAILURE;
+            }
+        };
+    // The flag wins over the file.
+    if let Some(d) = &args.device {
+        cfg.hokuyo_path = d.display().to_string();
+    }
+    if args.print_config {
+        print!(
+            "{}",
+            haptop_runtime::config::render(
+                "laser",
+                &schema,
+                &cfg,
+                &defaults,
+                args.config.as_deref()
+            )
+        );
+        return ExitCode::SUCCESS;
+    }
+    if args.device.is_none() && args.config.is_none() {
+        eprintln!("haptop-laser: --device PATH (or --config FILE) is required\n\n{USAGE}");
+        return ExitCode::from(2);
+    }
+    let device = PathBuf::from(&cfg.hokuyo_path);
     let Some((svc_index, spec)) = service_by_name("laser") else {
         eprintln!("haptop-laser: no \"laser\" service in ipc_types::SERVICES");
         return ExitCode::FAILURE;
@@ -164,11 +251,7 @@ fn main() -> ExitCode {
             None
         }
     };
-    let params = DriverParams::default();
-    if let Err(e) = params.validate() {
-        eprintln!("haptop-laser: {e}");
-        return ExitCode::FAILURE;
-    }
+    let params = cfg.driver;
     let status = rt::apply(&rt::RtSettings::from_spec(spec));
     let start = now_ns();
     let mut shell = Shell {
@@ -187,11 +270,11 @@ fn main() -> ExitCode {
     let mut driver = Driver::new(params);
     eprintln!(
         "haptop-laser: driving {} on domain {}",
-        args.device.display(),
+        device.display(),
         args.domain
     );
     run(
-        &args.device,
+        &device,
         &mut driver,
         PortOptions::default(),
         now_ns,

@@ -1,15 +1,20 @@
 //! The common `main` of a periodic service process.
 //!
-//! [`service_main`] parses `--domain PREFIX`, installs the shutdown handler,
-//! opens the node (named after the service), builds the service's shell and
-//! runs it with [`crate::run_periodic`] at its `ipc_types::SERVICES` period.
-//! Exit codes: 0 after a clean SIGTERM/SIGINT stop, 1 when the setup fails,
-//! 2 on a usage error.
+//! [`service_main`] parses `--domain PREFIX`, `--config FILE` and
+//! `--print-config`, loads the service's parameters (its sections of the
+//! host file over the compiled-in defaults, [`crate::config`]), installs the
+//! shutdown handler, opens the node (named after the service), builds the
+//! service's shell and runs it with [`crate::run_periodic`] at its
+//! `ipc_types::SERVICES` period. Exit codes: 0 after a clean SIGTERM/SIGINT
+//! stop (or after `--print-config`), 1 when the configuration is invalid or
+//! the setup fails, 2 on a usage error.
 
 use crate::ipc::IpcNode;
 use crate::service_loop::{run_periodic, CycleResult};
 use crate::shutdown;
+use haptop_config_schema::Schema;
 use ipc_types::service_by_name;
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 /// A service's per-cycle body, owning its ports and its algorithm's state.
@@ -26,66 +31,92 @@ pub trait ServiceShell {
 pub struct ServiceArgs {
     /// iceoryx2 domain (config prefix).
     pub domain: String,
+    /// `--config FILE`: the host file to read this service's sections from.
+    pub config: Option<PathBuf>,
+    /// `--print-config`: print the effective parameters and exit.
+    pub print_config: bool,
 }
 
-/// The usage line of `haptop-<name>`.
+/// The usage of `haptop-<name>`: the line, then one line per option.
 pub fn usage(name: &str, default_domain: &str) -> String {
-    format!("usage: haptop-{name} [--domain PREFIX]   (default domain {default_domain:?})")
+    format!(
+        "usage: haptop-{name} [--domain PREFIX] [--config FILE] [--print-config]   (default domain {default_domain:?})
+
+  --domain PREFIX  iceoryx2 domain (resource prefix)
+  --config FILE    read this service's parameters from its [sections] of the
+                   host file FILE (e.g. /etc/haptop/vehicle.toml); any error
+                   (unknown key, wrong type, out of range, malformed TOML)
+                   refuses the start with file:line:col. Without it: the
+                   compiled-in defaults
+  --print-config   print the effective parameters as TOML and exit"
+    )
 }
 
-/// Parses `[--domain PREFIX | --domain=PREFIX] [-h|--help]` (the program
-/// name already removed). An empty prefix, a missing value, a repeated or an
-/// unknown argument is an error carrying the usage line.
+/// Parses `[--domain PREFIX] [--config FILE] [--print-config] [-h|--help]`
+/// (the program name already removed; `--flag=VALUE` works too). An empty
+/// value, a missing value, a repeated or an unknown argument is an error
+/// carrying the usage.
 pub fn parse_service_args<I: IntoIterator<Item = String>>(
     name: &str,
     default_domain: &str,
     args: I,
 ) -> Result<ServiceArgs, String> {
+    let err = |m: String| format!("{m}\n{}", usage(name, default_domain));
     let mut domain: Option<String> = None;
+    let mut config: Option<String> = None;
+    let mut print_config = false;
     let mut it = args.into_iter();
     while let Some(a) = it.next() {
-        let value = if a == "--domain" {
-            Some(it.next().ok_or_else(|| {
-                format!("--domain needs a value\n{}", usage(name, default_domain))
-            })?)
-        } else {
-            a.strip_prefix("--domain=").map(str::to_string)
-        };
-        match value {
-            Some(v) if v.is_empty() => {
-                return Err(format!(
-                    "--domain must not be empty\n{}",
-                    usage(name, default_domain)
-                ))
+        match a.as_str() {
+            "-h" | "--help" => return Err(usage(name, default_domain)),
+            "--print-config" => {
+                print_config = true;
+                continue;
             }
-            Some(_) if domain.is_some() => {
-                return Err(format!(
-                    "--domain given twice\n{}",
-                    usage(name, default_domain)
-                ))
-            }
-            Some(v) => domain = Some(v),
-            None if a == "-h" || a == "--help" => return Err(usage(name, default_domain)),
-            None => {
-                return Err(format!(
-                    "unknown argument {a:?}\n{}",
-                    usage(name, default_domain)
-                ))
-            }
+            _ => {}
         }
+        let (flag, inline) = match a.split_once('=') {
+            Some((f, v)) if f.starts_with("--") => (f, Some(v.to_string())),
+            _ => (a.as_str(), None),
+        };
+        let slot = match flag {
+            "--domain" => &mut domain,
+            "--config" => &mut config,
+            _ => return Err(err(format!("unknown argument {a:?}"))),
+        };
+        let v = match inline {
+            Some(v) => v,
+            None => it
+                .next()
+                .ok_or_else(|| err(format!("{flag} needs a value")))?,
+        };
+        if v.is_empty() {
+            return Err(err(format!("{flag} must not be empty")));
+        }
+        if slot.is_some() {
+            return Err(err(format!("{flag} given twice")));
+        }
+        *slot = Some(v);
     }
     Ok(ServiceArgs {
         domain: domain.unwrap_or_else(|| default_domain.to_string()),
+        config: config.map(PathBuf::from),
+        print_config,
     })
 }
 
-/// The whole `main` of a periodic service: see the module doc. `build`
-/// opens the service's ports on the node and constructs its state (setup:
-/// it may allocate, wait for a first sample, and fail with a message).
-pub fn service_main<S: ServiceShell>(
+/// The whole `main` of a periodic service: see the module doc. Its
+/// parameters are `default` overlaid by `schema`'s sections of `--config
+/// FILE`; `--print-config` prints them and exits. `build` opens the
+/// service's ports on the node and constructs its state from the
+/// parameters (setup: it may allocate, wait for a first sample, and fail
+/// with a message).
+pub fn service_main<R: Clone, S: ServiceShell>(
     name: &'static str,
     default_domain: &str,
-    build: impl FnOnce(&IpcNode) -> Result<S, String>,
+    schema: &Schema<R>,
+    default: R,
+    build: impl FnOnce(&IpcNode, R) -> Result<S, String>,
 ) -> ExitCode {
     let args = match parse_service_args(name, default_domain, std::env::args().skip(1)) {
         Ok(a) => a,
@@ -94,6 +125,31 @@ pub fn service_main<S: ServiceShell>(
             return ExitCode::from(2);
         }
     };
+    let params = match crate::config::load(schema, default.clone(), args.config.as_deref()) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("{e}");
+            return ExitCode::from(1);
+        }
+    };
+    if args.print_config {
+        print!(
+            "{}",
+            crate::config::render(name, schema, &params, &default, args.config.as_deref())
+        );
+        return ExitCode::SUCCESS;
+    }
+    run_service(name, &args.domain, |node| build(node, params))
+}
+
+/// The process part of [`service_main`]: installs the shutdown handler,
+/// opens the node, builds the shell and runs it at the service's
+/// `ipc_types::SERVICES` period.
+pub fn run_service<S: ServiceShell>(
+    name: &'static str,
+    domain: &str,
+    build: impl FnOnce(&IpcNode) -> Result<S, String>,
+) -> ExitCode {
     let Some((_, spec)) = service_by_name(name) else {
         eprintln!("haptop-{name}: not in ipc_types::SERVICES");
         return ExitCode::from(1);
@@ -102,7 +158,7 @@ pub fn service_main<S: ServiceShell>(
         eprintln!("haptop-{name}: {e}");
         return ExitCode::from(1);
     }
-    let node = match crate::open_node(name, &args.domain) {
+    let node = match crate::open_node(name, domain) {
         Ok(n) => n,
         Err(e) => {
             eprintln!("haptop-{name}: {e}");

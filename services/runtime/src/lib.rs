@@ -12,6 +12,7 @@
 //!   dead-node and whole-domain cleanup.
 //! - [`service_loop`]: `run_periodic`, the loop every service main uses.
 //! - [`cli`]: `service_main`, the whole `main` of a periodic service.
+//! - [`config`]: its parameters from the host file (`--config FILE`).
 //! - [`notify`]: systemd `READY=1` / allocation-free `WATCHDOG=1`.
 //! - [`checks`]: plausibility checks of input samples.
 //!
@@ -22,6 +23,7 @@
 pub mod checks;
 pub mod cli;
 pub mod clock;
+pub mod config;
 pub mod health;
 pub mod histogram;
 pub mod ipc;
@@ -32,7 +34,7 @@ pub mod rt_service;
 pub mod service_loop;
 pub mod shutdown;
 
-pub use cli::{service_main, ServiceShell};
+pub use cli::{run_service, service_main, ServiceArgs, ServiceShell};
 pub use clock::{cpu_time_ns, now_ns};
 pub use health::{LoopStats, HEALTH_PERIOD_NS};
 pub use histogram::LatencyHistogram;

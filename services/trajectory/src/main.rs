@@ -316,14 +316,18 @@ impl ServiceShell for TrajectoryShell {
 }
 
 fn main() -> ExitCode {
-    haptop_runtime::service_main("trajectory", DEFAULT_VEHICLE_PREFIX, |node| {
-        TrajectoryShell::new(
-            node,
-            TrajParams::default(),
-            RESTORE_WAIT_MS,
-            VEHICLE_WAIT_MS,
-        )
-    })
+    let schema = haptop_config_schema::Schema::single(
+        TrajParams::SECTION,
+        TrajParams::PARAMS,
+        TrajParams::validate,
+    );
+    haptop_runtime::service_main(
+        "trajectory",
+        DEFAULT_VEHICLE_PREFIX,
+        &schema,
+        TrajParams::default(),
+        |node, params| TrajectoryShell::new(node, params, RESTORE_WAIT_MS, VEHICLE_WAIT_MS),
+    )
 }
 
 #[cfg(test)]
