@@ -134,7 +134,7 @@ fn main() -> ExitCode {
         DEFAULT_VEHICLE_PREFIX,
         &schema,
         AvoidParams::default(),
-        |node, params| AvoidanceShell::new(node, params),
+        AvoidanceShell::new,
     )
 }
 

@@ -29,6 +29,8 @@
 //! of `haptop config check`. Unknown section names are rejected everywhere:
 //! [`SECTIONS`] is the layout of every host file.
 
+pub mod testing;
+
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
@@ -309,7 +311,8 @@ impl Document {
             }),
             Err(e) => {
                 let pos = e.span().map_or(0, |s| s.start);
-                let mut msg = e.message().to_string();
+                // One line per problem: the parser's message may span lines.
+                let mut msg = e.message().trim().replace('\n', "; ");
                 if msg.contains("expected a map") {
                     msg.push_str(" (every key belongs to a [section]: one of ");
                     msg.push_str(&SECTIONS.join(", "));

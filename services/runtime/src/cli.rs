@@ -202,6 +202,27 @@ mod tests {
     }
 
     #[test]
+    fn config_argument_forms() {
+        let a = parse(&["--config", "/etc/haptop/vehicle.toml", "--print-config"]).unwrap();
+        assert_eq!(
+            a.config.as_deref(),
+            Some(std::path::Path::new("/etc/haptop/vehicle.toml"))
+        );
+        assert!(a.print_config);
+        let a = parse(&["--config=v.toml", "--domain", "a_"]).unwrap();
+        assert_eq!(a.config.as_deref(), Some(std::path::Path::new("v.toml")));
+        assert!(!a.print_config && a.domain == "a_");
+        for bad in [
+            &["--config"][..],
+            &["--config="][..],
+            &["--config", "a", "--config", "b"][..],
+        ] {
+            let e = parse(bad).expect_err("must fail");
+            assert!(e.contains("[--config FILE]"), "{bad:?}: {e}");
+        }
+    }
+
+    #[test]
     fn usage_errors_carry_the_usage_line() {
         for bad in [
             &["--domain"][..],
