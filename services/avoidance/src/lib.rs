@@ -132,11 +132,8 @@ impl AvoidParams {
     /// The section of the host file these parameters are read from.
     pub const SECTION: &'static str = "avoidance";
 
-    /// The `[avoidance]` section of the host file: each parameter's key
-    /// (ending in its unit), unit, allowed range and description, declared
-    /// once here (`haptop-config` aggregates every section; the service
-    /// binary reads its own with `--config`). Defaults are `Self::default()`.
-    /// Cross-field rules are `validate()`'s.
+    /// The rows of `[avoidance]` (`haptop_config_schema::Param`: key
+    /// with unit, range, description). Defaults: `Self::default()`.
     pub const PARAMS: &'static [cs::Param<Self>] = &[
         cs::param_f!(
             "d_star_m",

@@ -101,11 +101,8 @@ impl CtrlParams {
     /// The section of the host file these parameters are read from.
     pub const SECTION: &'static str = "controller";
 
-    /// The `[controller]` section of the host file: each parameter's key
-    /// (ending in its unit), unit, allowed range and description, declared
-    /// once here (`haptop-config` aggregates every section; the service
-    /// binary reads its own with `--config`). Defaults are `Self::default()`.
-    /// Cross-field rules are `validate()`'s.
+    /// The rows of `[controller]` (`haptop_config_schema::Param`: key
+    /// with unit, range, description). Defaults: `Self::default()`.
     pub const PARAMS: &'static [cs::Param<Self>] = &[
         cs::param_f!(
             "mass_kg",

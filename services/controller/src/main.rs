@@ -451,14 +451,12 @@ fn main() -> ExitCode {
     };
     let schema = config_schema();
     let defaults = ControllerConfig::default();
-    let mut cfg =
-        match haptop_runtime::config::load(&schema, defaults.clone(), args.config.as_deref()) {
-            Ok(c) => c,
-            Err(e) => {
-                eprintln!("{e}");
-                return ExitCode::from(1);
-            }
-        };
+    let file = args.config.as_deref();
+    let mut cfg = match haptop_runtime::config::load_or_exit(&schema, defaults.clone(), file) {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
+
     // The flags win over the file.
     if let Some(p) = &dev.autopilot {
         cfg.port.path = p.clone();
@@ -467,11 +465,7 @@ fn main() -> ExitCode {
         cfg.key_path = k.display().to_string();
     }
     if args.print_config {
-        print!(
-            "{}",
-            haptop_runtime::config::render(name, &schema, &cfg, &defaults, args.config.as_deref())
-        );
-        return ExitCode::SUCCESS;
+        return haptop_runtime::config::print(name, &schema, &cfg, &defaults, file);
     }
     if !dev.mavlink && dev.autopilot.is_none() {
         let ctrl = cfg.ctrl;

@@ -192,30 +192,18 @@ fn main() -> ExitCode {
     };
     let schema = config_schema();
     let defaults = LaserConfig::default();
-    let mut cfg =
-        match haptop_runtime::config::load(&schema, defaults.clone(), args.config.as_deref()) {
-            Ok(c) => c,
-            Err(e) => {
-                eprintln!("{e}");
-                return ExitCode::FAILURE;
-            }
-        };
+    let file = args.config.as_deref();
+    let mut cfg = match haptop_runtime::config::load_or_exit(&schema, defaults.clone(), file) {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
+
     // The flag wins over the file.
     if let Some(d) = &args.device {
         cfg.hokuyo_path = d.display().to_string();
     }
     if args.print_config {
-        print!(
-            "{}",
-            haptop_runtime::config::render(
-                "laser",
-                &schema,
-                &cfg,
-                &defaults,
-                args.config.as_deref()
-            )
-        );
-        return ExitCode::SUCCESS;
+        return haptop_runtime::config::print("laser", &schema, &cfg, &defaults, file);
     }
     if args.device.is_none() && args.config.is_none() {
         eprintln!("haptop-laser: --device PATH (or --config FILE) is required\n\n{USAGE}");

@@ -103,11 +103,10 @@ impl LinkParams {
     /// The section of the host file these parameters are read from.
     pub const SECTION: &'static str = "autopilot";
 
-    /// The `[autopilot]` section of the host file (its MAVLink part; the serial-port part is [`crate::port::PortParams::PARAMS`]): each parameter's key
-    /// (ending in its unit), unit, allowed range and description, declared
-    /// once here (`haptop-config` aggregates every section; the service
-    /// binary reads its own with `--config`). Defaults are `Self::default()`.
-    /// Cross-field rules are `validate()`'s.
+    /// The rows of `[autopilot]`, its MAVLink part; the serial-port part is
+    /// [`crate::port::PortParams::PARAMS`]
+    /// (`haptop_config_schema::Param`: key with unit, range, description).
+    /// Defaults: `Self::default()`.
     pub const PARAMS: &'static [cs::Param<Self>] = &[
         cs::param_u!(
             "system_id_num",

@@ -125,19 +125,13 @@ pub fn service_main<R: Clone, S: ServiceShell>(
             return ExitCode::from(2);
         }
     };
-    let params = match crate::config::load(schema, default.clone(), args.config.as_deref()) {
+    let file = args.config.as_deref();
+    let params = match crate::config::load_or_exit(schema, default.clone(), file) {
         Ok(p) => p,
-        Err(e) => {
-            eprintln!("{e}");
-            return ExitCode::from(1);
-        }
+        Err(code) => return code,
     };
     if args.print_config {
-        print!(
-            "{}",
-            crate::config::render(name, schema, &params, &default, args.config.as_deref())
-        );
-        return ExitCode::SUCCESS;
+        return crate::config::print(name, schema, &params, &default, file);
     }
     run_service(name, &args.domain, |node| build(node, params))
 }

@@ -9,6 +9,7 @@
 
 use haptop_config_schema::{ConfigError, Document, Schema};
 use std::path::Path;
+use std::process::ExitCode;
 
 /// `default` overlaid by `schema`'s sections of `file` (when given), then
 /// checked: an unreadable or malformed file, an unknown section, an unknown
@@ -45,4 +46,25 @@ pub fn render<R>(
     );
     schema.render(&mut out, params, defaults, |_| true);
     out
+}
+
+/// [`load`] for a `main`: an error is printed (its `file:line:col` lines,
+/// nothing else) and becomes exit code 1.
+pub fn load_or_exit<R>(schema: &Schema<R>, default: R, file: Option<&Path>) -> Result<R, ExitCode> {
+    load(schema, default, file).map_err(|e| {
+        eprintln!("{e}");
+        ExitCode::from(1)
+    })
+}
+
+/// `--print-config`: prints [`render`] on stdout; exit code 0.
+pub fn print<R>(
+    name: &str,
+    schema: &Schema<R>,
+    params: &R,
+    defaults: &R,
+    file: Option<&Path>,
+) -> ExitCode {
+    print!("{}", render(name, schema, params, defaults, file));
+    ExitCode::SUCCESS
 }
