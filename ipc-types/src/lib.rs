@@ -62,7 +62,9 @@ impl Mode {
 #[type_name("haptop::JoystickSetpoint.v1")]
 #[repr(C)]
 pub struct JoystickSetpoint {
-    /// CLOCK_MONOTONIC at production \[ns\].
+    /// CLOCK_MONOTONIC at production \[ns\]. In a vehicle domain fed by
+    /// the WiFi link, the time it arrived there (`uav-link` refuses one
+    /// produced more than 100 ms earlier).
     pub t_ns: u64,
     /// Sequence number, +1 per sample.
     pub seq: u64,

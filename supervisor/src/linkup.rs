@@ -138,6 +138,9 @@ impl Plan {
                     "--jitter-ms".into(),
                     imp.jitter_ms.to_string(),
                 ]);
+                if imp.reorder {
+                    cmd.arg("--reorder");
+                }
             }
             for p in &a.partitions {
                 cmd.arg("--partition").arg(p);

@@ -9,7 +9,12 @@
 //!   Gilbert–Elliott chain with the same average loss and that mean burst
 //!   length);
 //! - delay and jitter (`--delay-ms`, `--jitter-ms`: uniform in
-//!   `delay ± jitter`, clamped at 0; datagrams may be reordered, as on WiFi);
+//!   `delay ± jitter`, clamped at 0). Order is kept, as on a WiFi link
+//!   (802.11 delivers each traffic class in order; its jitter comes from
+//!   retransmissions and contention, which delay everything behind): a
+//!   datagram never leaves before the one ahead of it. `--reorder` lets
+//!   each datagram keep its own delay instead (what `tc netem` does with
+//!   a large jitter);
 //! - a full partition: scheduled (`--partition START_S+DURATION_S`, from the
 //!   proxy's start) or by signal (SIGUSR1 cuts, SIGUSR2 heals).
 //!
@@ -64,6 +69,10 @@ pub struct Impairment {
     /// Jitter: the delay is uniform in delay ± jitter [ms].
     #[arg(long = "jitter-ms", default_value_t = 0.0)]
     pub jitter_ms: f64,
+    /// Let datagrams overtake each other (each keeps its own delay) instead
+    /// of leaving in order.
+    #[arg(long)]
+    pub reorder: bool,
 }
 
 impl Impairment {
@@ -93,6 +102,7 @@ impl Impairment {
             burst_len: 1.0,
             delay_ms: 0.0,
             jitter_ms: 0.0,
+            reorder: false,
         };
         for kv in s.split(',').map(str::trim).filter(|kv| !kv.is_empty()) {
             let (k, v) = kv
@@ -107,8 +117,9 @@ impl Impairment {
                 "burst_len" => i.burst_len = x,
                 "delay_ms" => i.delay_ms = x,
                 "jitter_ms" => i.jitter_ms = x,
+                "reorder" => i.reorder = x != 0.0,
                 other => bail!(
-                    "{other:?}: unknown impairment (allowed: loss [1], burst_len [datagrams], delay_ms [ms], jitter_ms [ms])"
+                    "{other:?}: unknown impairment (allowed: loss [1], burst_len [datagrams], delay_ms [ms], jitter_ms [ms], reorder [0/1])"
                 ),
             }
         }
@@ -297,6 +308,8 @@ pub fn run(a: &NetemArgs) -> Result<()> {
     let mut clients: Vec<(SocketAddr, UdpSocket)> = Vec::new();
     let mut queue: BinaryHeap<Reverse<Pending>> = BinaryHeap::new();
     let mut order = 0u64;
+    // per direction: when the last datagram queued leaves (FIFO jitter)
+    let mut last_due = [0u64; 2];
     let mut signalled_cut = false;
     let mut partitions: Vec<PartitionRecord> = Vec::new();
     let mut was_cut = false;
@@ -429,8 +442,13 @@ pub fn run(a: &NetemArgs) -> Result<()> {
                     continue;
                 }
                 order += 1;
+                let mut due_ns = now + delay_ns;
+                if !a.impair.reorder {
+                    due_ns = due_ns.max(last_due[d]);
+                    last_due[d] = due_ns;
+                }
                 queue.push(Reverse(Pending {
-                    due_ns: now + delay_ns,
+                    due_ns,
                     order,
                     client,
                     up,

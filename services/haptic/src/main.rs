@@ -44,11 +44,14 @@ use std::process::ExitCode;
 /// the rest of its 100 ms link-loss budget); 5 ms declared a healthy device
 /// unplugged whenever the host froze its core for longer.
 pub const DEVICE_MAX_AGE_NS: u64 = 20_000_000;
-/// Age limit of the vehicle feedback, x and x_d \[ns\] (it crosses the WiFi
-/// link; 10 periods of the 200 Hz trajectory).
-pub const FEEDBACK_MAX_AGE_NS: u64 = 50_000_000;
-/// Age limit of the obstacle map \[ns\]: 3 periods of the 40 Hz scanner.
-pub const OBSTACLE_MAP_MAX_AGE_NS: u64 = 75_000_000;
+/// Age limit of the vehicle feedback, x and x_d \[ns\]. It crosses the WiFi
+/// link: 20 ms ± 10 ms of delay, sent at 50 Hz (`link`'s default
+/// `--feedback-rate-hz`), so 150 ms is the delay plus five lost messages.
+pub const FEEDBACK_MAX_AGE_NS: u64 = 150_000_000;
+/// Age limit of the obstacle map \[ns\]: the link's 20 Hz map plus its
+/// delay and two lost maps (walls are rendered, not avoided, here: the
+/// vehicle's own avoidance uses every scan).
+pub const OBSTACLE_MAP_MAX_AGE_NS: u64 = 200_000_000;
 /// Age limit of the supervisor state \[ns\]: 5 periods of its 50 Hz output.
 /// (Not a fault of this loop when stale: the ground domain may not carry it.)
 pub const SUPERVISOR_MAX_AGE_NS: u64 = 100_000_000;

@@ -51,11 +51,18 @@ pub const LINK_STATE_PERIOD_NS: u64 = 20_000_000;
 /// \[ns\] (the supervisor's link-loss limit): an old sample from the topic's
 /// history is not news.
 pub const SETPOINT_SEND_MAX_AGE_NS: u64 = 50_000_000;
-/// Smallest interval between two vehicle-state messages \[ns\] (≤ 200 Hz).
-pub const STATE_MIN_INTERVAL_NS: u64 = 5_000_000;
-/// Smallest interval between two trajectory-setpoint or supervisor-state
-/// messages \[ns\] (≤ 250 Hz: every sample of the 200 Hz generator).
-pub const SETPOINT_MIN_INTERVAL_NS: u64 = 4_000_000;
+/// Default of `--setpoint-rate-hz` (gs-link) \[Hz\].
+pub const DEFAULT_SETPOINT_RATE_HZ: u32 = 200;
+/// Default of `--feedback-rate-hz` (uav-link) \[Hz\].
+pub const DEFAULT_FEEDBACK_RATE_HZ: u32 = 50;
+/// Default of `--map-rate-hz` (uav-link) \[Hz\]: every other scan.
+pub const DEFAULT_MAP_RATE_HZ: u32 = 20;
+
+/// Smallest interval \[ns\] between two messages at `hz`, with 10 % slack so
+/// that a stream at exactly `hz` is never halved by timer jitter.
+pub fn min_interval_ns(hz: u32) -> u64 {
+    900_000_000 / u64::from(hz.max(1))
+}
 /// How often the Zenoh link list is checked and reported on change \[ns\].
 pub const LINK_REPORT_PERIOD_NS: u64 = 1_000_000_000;
 
@@ -78,6 +85,12 @@ pub struct GsArgs {
     /// Directory with ca.pem, gs.pem and gs.key (key mode 0600).
     #[arg(long, value_name = "DIR")]
     pub keys: PathBuf,
+    /// Most joystick setpoints sent per second, the newest each time
+    /// [Hz, 1..=1000]. Over a lossy WiFi, QUIC's congestion window bounds
+    /// what the link carries: fewer, fresher setpoints beat a queue.
+    #[arg(long, value_name = "HZ", default_value_t = DEFAULT_SETPOINT_RATE_HZ,
+          value_parser = clap::value_parser!(u32).range(1..=1000))]
+    pub setpoint_rate_hz: u32,
 }
 
 /// Arguments of `haptop-uav-link`.
@@ -99,6 +112,15 @@ pub struct UavArgs {
     /// Directory with ca.pem, uav.pem and uav.key (key mode 0600).
     #[arg(long, value_name = "DIR")]
     pub keys: PathBuf,
+    /// Most vehicle-state, trajectory-setpoint and supervisor-state messages
+    /// sent per second, each the newest [Hz, 1..=250].
+    #[arg(long, value_name = "HZ", default_value_t = DEFAULT_FEEDBACK_RATE_HZ,
+          value_parser = clap::value_parser!(u32).range(1..=250))]
+    pub feedback_rate_hz: u32,
+    /// Most obstacle maps sent per second [Hz, 1..=40].
+    #[arg(long, value_name = "HZ", default_value_t = DEFAULT_MAP_RATE_HZ,
+          value_parser = clap::value_parser!(u32).range(1..=40))]
+    pub map_rate_hz: u32,
 }
 
 /// A random, non-zero per-process session id (getrandom(2)).
@@ -167,6 +189,9 @@ pub fn gs_main() -> ExitCode {
             vehicle_id: a.vehicle_id.clone(),
             endpoint: ep,
             config,
+            up_interval_ns: min_interval_ns(a.setpoint_rate_hz),
+            feedback_interval_ns: 0,
+            map_interval_ns: 0,
         })
     };
     run(BIN, setup)
@@ -193,6 +218,9 @@ pub fn uav_main() -> ExitCode {
             vehicle_id: a.vehicle_id.clone(),
             endpoint: ep,
             config,
+            up_interval_ns: 0,
+            feedback_interval_ns: min_interval_ns(a.feedback_rate_hz),
+            map_interval_ns: min_interval_ns(a.map_rate_hz),
         })
     };
     run(BIN, setup)
@@ -206,6 +234,10 @@ struct Setup {
     vehicle_id: String,
     endpoint: LinkEndpoint,
     config: zenoh::Config,
+    /// Smallest send intervals \[ns\]: ground setpoints; vehicle feedback, map.
+    up_interval_ns: u64,
+    feedback_interval_ns: u64,
+    map_interval_ns: u64,
 }
 
 fn run(bin: &str, setup: impl FnOnce() -> Result<Setup, String>) -> ExitCode {
@@ -325,8 +357,12 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
         .ok();
     let link_pub = Pub::<LinkState>::new(node).map_err(e)?;
     let mut io: Box<dyn SideIo> = match s.side {
-        Side::Ground => Box::new(Ground::new(node)?),
-        Side::Vehicle => Box::new(Vehicle::new(node)?),
+        Side::Ground => Box::new(Ground::new(node, s.up_interval_ns)?),
+        Side::Vehicle => Box::new(Vehicle::new(
+            node,
+            s.feedback_interval_ns,
+            s.map_interval_ns,
+        )?),
     };
 
     let session = zenoh::open(s.config).wait().map_err(|err| {
@@ -602,10 +638,16 @@ struct Vehicle {
     pending: [bool; 4],
     last_sent_ns: [u64; 4],
     map_msg: Box<MapMsg>,
+    feedback_interval_ns: u64,
+    map_interval_ns: u64,
 }
 
 impl Vehicle {
-    fn new(node: &IpcNode) -> Result<Self, String> {
+    fn new(
+        node: &IpcNode,
+        feedback_interval_ns: u64,
+        map_interval_ns: u64,
+    ) -> Result<Self, String> {
         let e = |e: haptop_runtime::Error| e.to_string();
         Ok(Self {
             setpoint_pub: Pub::new(node).map_err(e)?,
@@ -617,6 +659,8 @@ impl Vehicle {
             pending: [false; 4],
             last_sent_ns: [0; 4],
             map_msg: Box::default(),
+            feedback_interval_ns,
+            map_interval_ns,
         })
     }
 }
@@ -639,7 +683,8 @@ impl SideIo for Vehicle {
         self.pending[MAP] |= self.map.poll().unwrap_or(false);
 
         let due = |last: u64, min: u64| now.saturating_sub(last) >= min;
-        if self.pending[STATE] && due(self.last_sent_ns[STATE], STATE_MIN_INTERVAL_NS) {
+        let fb = self.feedback_interval_ns;
+        if self.pending[STATE] && due(self.last_sent_ns[STATE], fb) {
             self.pending[STATE] = false;
             if let Some(v) = self
                 .state
@@ -653,7 +698,7 @@ impl SideIo for Vehicle {
                 self.last_sent_ns[STATE] = now;
             }
         }
-        if self.pending[TRAJ] && due(self.last_sent_ns[TRAJ], SETPOINT_MIN_INTERVAL_NS) {
+        if self.pending[TRAJ] && due(self.last_sent_ns[TRAJ], fb) {
             self.pending[TRAJ] = false;
             if let Some(t) = self
                 .traj
@@ -667,7 +712,7 @@ impl SideIo for Vehicle {
                 self.last_sent_ns[TRAJ] = now;
             }
         }
-        if self.pending[SUP] && due(self.last_sent_ns[SUP], SETPOINT_MIN_INTERVAL_NS) {
+        if self.pending[SUP] && due(self.last_sent_ns[SUP], fb) {
             self.pending[SUP] = false;
             if let Some(m) = self
                 .sup
@@ -681,7 +726,7 @@ impl SideIo for Vehicle {
                 self.last_sent_ns[SUP] = now;
             }
         }
-        if self.pending[MAP] {
+        if self.pending[MAP] && due(self.last_sent_ns[MAP], self.map_interval_ns) {
             self.pending[MAP] = false;
             // render range around the vehicle (else around x_d)
             let base = self
@@ -716,10 +761,15 @@ impl SideIo for Vehicle {
                 let off = core.monitor.offset_for(h.session, now);
                 let v = self.guard.check(h, sp.t_ns, now, off);
                 if let Some(t_local) = judge(core, v, rx_ns) {
-                    // the ground's production time in this host's clock:
-                    // the supervisor's age check sees the true age
-                    sp.t_ns = t_local;
-                    if self.setpoint_pub.publish_stamped(&mut sp).is_ok() {
+                    // Stamped on arrival: the supervisor's 50 ms age check
+                    // then measures the time since the last setpoint that
+                    // ARRIVED (issue 6: safe hover within 100 ms of it).
+                    // The production age (t_local, the ground's stamp in
+                    // this clock) was judged just above: older than
+                    // SETPOINT_MAX_AGE_NS is refused, never published; it
+                    // is the latency the link reports.
+                    sp.t_ns = 0; // publish() stamps now
+                    if self.setpoint_pub.publish(&mut sp).is_ok() {
                         let done = now_ns();
                         core.monitor.count_setpoint();
                         core.monitor
@@ -737,6 +787,10 @@ impl SideIo for Vehicle {
 struct Ground {
     setpoint: Sub<JoystickSetpoint>,
     last_sent_t_ns: u64,
+    /// The newest fresh setpoint not yet sent, and when the last one went.
+    pending: Option<JoystickSetpoint>,
+    last_send_ns: u64,
+    up_interval_ns: u64,
     state_pub: Pub<VehicleState>,
     traj_pub: Pub<TrajectorySetpoint>,
     sup_pub: Pub<SupervisorState>,
@@ -747,11 +801,14 @@ struct Ground {
 }
 
 impl Ground {
-    fn new(node: &IpcNode) -> Result<Self, String> {
+    fn new(node: &IpcNode, up_interval_ns: u64) -> Result<Self, String> {
         let e = |e: haptop_runtime::Error| e.to_string();
         Ok(Self {
             setpoint: Sub::new(node).map_err(e)?,
             last_sent_t_ns: 0,
+            pending: None,
+            last_send_ns: 0,
+            up_interval_ns,
             state_pub: Pub::new(node).map_err(e)?,
             traj_pub: Pub::new(node).map_err(e)?,
             sup_pub: Pub::new(node).map_err(e)?,
@@ -775,16 +832,23 @@ fn map_stamp(t_peer: u64, offset: i64) -> u64 {
 impl SideIo for Ground {
     fn on_tick(&mut self, core: &mut Core, now: u64) {
         let last = &mut self.last_sent_t_ns;
+        let pending = &mut self.pending;
         let _ = self.setpoint.poll_each(|s| {
             let fresh = s.t_ns > *last
                 && s.t_ns <= now + crate::guard::FUTURE_TOLERANCE_NS
                 && now.saturating_sub(s.t_ns) <= SETPOINT_SEND_MAX_AGE_NS;
             if fresh && checks::joystick_setpoint_ok(s) {
                 *last = s.t_ns;
-                core.send(Stream::UpSetpoint, |h, b| wire::encode_setpoint(h, s, b));
-                core.monitor.count_setpoint();
+                *pending = Some(*s);
             }
         });
+        if now.saturating_sub(self.last_send_ns) >= self.up_interval_ns {
+            if let Some(s) = self.pending.take() {
+                core.send(Stream::UpSetpoint, |h, b| wire::encode_setpoint(h, &s, b));
+                core.monitor.count_setpoint();
+                self.last_send_ns = now;
+            }
+        }
     }
 
     fn on_message(&mut self, core: &mut Core, s: Stream, h: &Header, body: &[u8], rx_ns: u64) {
@@ -878,5 +942,25 @@ mod tests {
         let line = one_line_clap_error("haptop-gs-link", &e);
         assert!(!line.contains('\n'));
         assert!(line.contains("--connect"), "{line}");
+        // rates: defaults, ranges, and the send interval they give
+        assert_eq!(g.setpoint_rate_hz, DEFAULT_SETPOINT_RATE_HZ);
+        assert_eq!(u.feedback_rate_hz, DEFAULT_FEEDBACK_RATE_HZ);
+        assert_eq!(u.map_rate_hz, DEFAULT_MAP_RATE_HZ);
+        let base = [
+            "haptop-gs-link",
+            "--connect",
+            "quic/127.0.0.1:7447",
+            "--keys",
+            "/k",
+        ];
+        for bad in ["0", "1001", "x"] {
+            let mut v = base.to_vec();
+            v.extend(["--setpoint-rate-hz", bad]);
+            assert!(GsArgs::try_parse_from(v).is_err(), "{bad}");
+        }
+        assert!(UavArgs::try_parse_from(["x", "--keys", "/k", "--map-rate-hz", "41"]).is_err());
+        // 200 Hz → at least 4.5 ms apart: a 5 ms stream is never halved
+        assert_eq!(min_interval_ns(200), 4_500_000);
+        assert!(min_interval_ns(1000) < 1_000_000);
     }
 }

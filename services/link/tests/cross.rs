@@ -162,15 +162,18 @@ fn setpoints_and_feedback_cross_between_the_domains() {
         std::thread::sleep(Duration::from_millis(1));
     }
 
-    // setpoints: in order, fields intact, stamps preserved
+    // setpoints: in order, fields intact, stamped on arrival (never before
+    // their production, never more than the guard's limit after it)
     let ks: Vec<u64> = got.iter().map(k_of).collect();
     // Counts, not rates: every iceoryx2 subscriber buffer here (the
     // gs-link's and this test's) holds 2 samples, so a host that
     // deschedules a process for more than 2 ms overwrites some; the bulk
     // must arrive.
+    // gs-link sends the newest at most at 200 Hz (--setpoint-rate-hz):
+    // about 200 of the 1000 in this second
     assert!(
-        got.len() >= 200,
-        "only {} of 1000 setpoints arrived",
+        got.len() >= 100 && got.len() <= 230,
+        "{} of 1000 setpoints arrived",
         got.len()
     );
     assert!(ks.windows(2).all(|w| w[0] < w[1]), "out of order");
@@ -179,7 +182,10 @@ fn setpoints_and_feedback_cross_between_the_domains() {
         assert!((1..=1000).contains(&k));
         assert!(fields_match(s, k), "fields changed: {s:?}");
         let d = s.t_ns as i64 - sent_t[k as usize] as i64;
-        assert!(d.abs() <= STAMP_TOL_NS, "t_ns of #{k} moved by {d} ns");
+        assert!(
+            d >= -STAMP_TOL_NS && d <= link::guard::SETPOINT_MAX_AGE_NS as i64,
+            "t_ns of #{k} is {d} ns after its production"
+        );
     }
     let seqs: Vec<u64> = got.iter().map(|s| s.seq).collect();
     assert!(seqs.windows(2).all(|w| w[0] < w[1]));
@@ -229,7 +235,12 @@ fn setpoints_and_feedback_cross_between_the_domains() {
     }
     assert_eq!(g.side, LinkState::GROUND);
     assert_eq!(v.side, LinkState::VEHICLE);
-    assert!(g.setpoints >= 300, "ground sent only {}", g.setpoints);
+    // at most 200 Hz (--setpoint-rate-hz) for about a second
+    assert!(
+        (100..=230).contains(&g.setpoints),
+        "ground sent {}",
+        g.setpoints
+    );
     assert!(
         v.setpoints * 2 >= g.setpoints,
         "vehicle forwarded {} of {}",
