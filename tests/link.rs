@@ -16,6 +16,9 @@ use haptop_e2e::*;
 use std::time::{Duration, Instant};
 
 const LOSSY: &str = "loss=0.1,delay_ms=20,jitter_ms=10";
+/// The WiFi's delay without its loss: the partition test judges the
+/// detection, not QUIC's congestion control (see the 60 s test).
+const DELAYED: &str = "delay_ms=20,jitter_ms=10";
 
 fn fly_linked(
     f: &Flight,
@@ -40,10 +43,20 @@ fn fly_linked(
 #[test]
 #[ignore = "real-time flight: needs a host that does not freeze its cores for 100+ ms (this shared VM does); run with cargo nextest run --workspace --release --run-ignored all"]
 fn wall_and_hallway_fly_with_the_ground_station_behind_the_link() {
+    fly_both(&[(None, "loopback")]);
+}
+
+#[test]
+#[ignore = "real-time flight: needs a host that does not freeze its cores for 100+ ms (this shared VM does); run with cargo nextest run --workspace --release --run-ignored all"]
+fn wall_and_hallway_fly_through_10_percent_loss_and_20ms_delay() {
+    fly_both(&[(Some(LOSSY), "lossy")]);
+}
+
+fn fly_both(links: &[(Option<&str>, &str)]) {
     let _one = flight_lock();
     let _machine = file_flight_lock();
     let f = Flight::new("ln-fly");
-    for (impair, tag) in [(None, "loopback"), (Some(LOSSY), "lossy")] {
+    for &(impair, tag) in links {
         for scenario in ["wall", "hallway"] {
             let mut extra = vec!["--link"];
             if let Some(i) = impair {
@@ -82,7 +95,7 @@ fn partition_means_safe_hover_within_100ms_then_resume_after_recentring() {
     let _one = flight_lock();
     let _machine = file_flight_lock();
     let f = Flight::new("ln-cut");
-    let child = f.start("wall", &["--link-impair", LOSSY]);
+    let child = f.start("wall", &["--link-impair", DELAYED]);
     let netem = pid_of(&f, "netem");
     let t0 = Instant::now();
     at(t0, 3.0);
@@ -98,7 +111,7 @@ fn partition_means_safe_hover_within_100ms_then_resume_after_recentring() {
     let published = hover["published_ns"].as_u64().unwrap();
     let latency = published.saturating_sub(last_valid);
     eprintln!(
-        "partition: last setpoint (sent) → safe-hover published {:.1} ms; cut → published {:.1} ms; faults {}",
+        "partition: last setpoint that arrived → safe-hover published {:.1} ms; cut → published {:.1} ms; faults {}",
         latency as f64 * 1e-6,
         published.saturating_sub(cut_ns) as f64 * 1e-6,
         hover["faults"]

@@ -117,8 +117,9 @@ pub mod svc {
 ///
 /// The two `link` processes (binaries `haptop-gs-link`, `haptop-uav-link`)
 /// bridge the ground and vehicle domains over Zenoh; their period is that of
-/// their `LinkState` output. They run SCHED_OTHER (`rt_priority` 0): Zenoh's
-/// runtime threads allocate and block, so no RT guarantee could be honest.
+/// their `LinkState` output. They run SCHED_FIFO 50, below every flight
+/// loop, pinned with the side's loops; Zenoh's runtime threads inherit it.
+/// That is priority, not an RT guarantee: Zenoh allocates and blocks.
 pub const SERVICES: [ServiceSpec; 8] = [
     ServiceSpec {
         name: "haptic",
@@ -166,14 +167,14 @@ pub const SERVICES: [ServiceSpec; 8] = [
         name: "gs-link",
         side: Side::Ground,
         period_us: 20_000,
-        rt_priority: 0,
+        rt_priority: 50,
         cpu: 1,
     },
     ServiceSpec {
         name: "uav-link",
         side: Side::Vehicle,
         period_us: 20_000,
-        rt_priority: 0,
+        rt_priority: 50,
         cpu: 0,
     },
 ];

@@ -937,9 +937,16 @@ mod tests {
     #[test]
     fn an_unpinned_process_is_no_evidence_that_a_cpu_ran() {
         let l = Limits::default();
-        assert_eq!(l.cpus[ipc_types::svc::UAV_LINK as usize], UNPINNED);
-        assert_eq!(l.cpus[ipc_types::svc::GS_LINK as usize], UNPINNED);
-        assert_ne!(l.cpus[ipc_types::svc::TRAJECTORY as usize], UNPINNED);
+        for (i, s) in ipc_types::SERVICES.iter().enumerate() {
+            assert_eq!(l.cpus[i] == UNPINNED, s.rt_priority == 0, "{}", s.name);
+        }
+        // a process that is not pinned never vouches for a CPU
+        let mut l2 = l;
+        l2.cpus[ipc_types::svc::TRAJECTORY as usize] = UNPINNED;
+        let mut f = Fake::new();
+        f.fs = Failsafe::new(T0, l2, managed());
+        let v = f.run(500);
+        assert_eq!(v.mode, Mode::Normal);
     }
 
     #[test]

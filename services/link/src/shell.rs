@@ -15,8 +15,10 @@
 //!   `ServiceHealth::STOPPING`, closes the Zenoh session (the peer learns
 //!   at once) and releases its ports.
 //!
-//! The link is SCHED_OTHER (`ipc_types::SERVICES`: Zenoh's threads
-//! allocate and block). The bridge's own code allocates nothing per
+//! The link runs SCHED_FIFO 50, below every flight loop, pinned
+//! (`ipc_types::SERVICES`), set before the Zenoh session opens so that its
+//! runtime threads inherit it: priority, not an RT guarantee (Zenoh's
+//! threads allocate and block). The bridge's own code allocates nothing per
 //! message; Zenoh's `put` copies each payload into a buffer of its own.
 
 use crate::guard::{ReplayGuard, Verdict, FEEDBACK_MAX_AGE_NS, SETPOINT_MAX_AGE_NS};
@@ -352,6 +354,13 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
         Side::Vehicle => LinkState::VEHICLE,
     };
     let session_id = random_session_id();
+    // SCHED_FIFO at the contract's priority (below every flight loop) and
+    // pinned, BEFORE the Zenoh session exists: its runtime threads inherit
+    // both, so the setpoint path is not starved by ordinary load, and the
+    // link is judged on its CPU like the other processes.
+    let rt = haptop_runtime::rt::apply(&haptop_runtime::rt::RtSettings::from_spec(
+        &ipc_types::SERVICES[s.service as usize],
+    ));
     let mut health_pub = Pub::<ServiceHealth>::new(node)
         .map_err(|err| eprintln!("{bin}: no health samples: {err}"))
         .ok();
@@ -459,7 +468,7 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
 
     // the loop
     let start = now_ns();
-    let mut stats = LoopStats::new(s.service, 0, start);
+    let mut stats = LoopStats::new(s.service, rt.rt_flags(), start);
     let mut health = ServiceHealth::zeroed();
     let mut notifier = Notifier::from_env(s.name, start);
     let mut next_tick = start + POLL_PERIOD_NS;
