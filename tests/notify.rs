@@ -1,9 +1,10 @@
-//! systemd notification of the flight services: each binary, started the
-//! way systemd starts a `Type=notify` unit (`NOTIFY_SOCKET`, `WATCHDOG_USEC`),
-//! sends `READY=1` and then `WATCHDOG=1` at half the watchdog interval, and
-//! stops cleanly on SIGTERM.
+//! systemd notification of every `Type=notify` unit: each flight service,
+//! both link binaries and the supervisor in systemd mode (`haptop
+//! monitor`), started the way systemd starts the unit (`NOTIFY_SOCKET`,
+//! `WATCHDOG_USEC`), sends `READY=1` and then `WATCHDOG=1` at half the
+//! watchdog interval, and stops cleanly on SIGTERM.
 
-use haptop_e2e::{bin_dir, file_flight_lock, flight_lock, wait_timeout};
+use haptop_e2e::{bin_dir, file_flight_lock, flight_lock, haptop, wait_timeout};
 use std::os::unix::net::UnixDatagram;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -25,15 +26,29 @@ struct Run {
 
 impl Run {
     fn start(name: &str, watchdog_pid: Option<u32>) -> Run {
-        let tag = format!("{name}_{}", std::process::id());
+        Run::start_exe(name, &format!("haptop-{name}"), &[], &[], watchdog_pid)
+    }
+
+    /// `exe pre... --domain D args...` (`D` unique to `tag`) as systemd
+    /// starts it.
+    fn start_exe(
+        tag: &str,
+        exe: &str,
+        pre: &[&str],
+        args: &[&str],
+        watchdog_pid: Option<u32>,
+    ) -> Run {
+        let tag = format!("{}_{}", tag.replace('-', "_"), std::process::id());
         let path = std::env::temp_dir().join(format!("haptop-notify-{tag}.sock"));
         let _ = std::fs::remove_file(&path);
         let sock = UnixDatagram::bind(&path).expect("binding the notify socket");
         sock.set_read_timeout(Some(Duration::from_millis(200)))
             .unwrap();
         let domain = format!("htnotify_{tag}_");
-        let mut cmd = Command::new(bin_dir().join(format!("haptop-{name}")));
-        cmd.args(["--domain", &domain])
+        let mut cmd = Command::new(bin_dir().join(exe));
+        cmd.args(pre)
+            .args(["--domain", &domain])
+            .args(args)
             .env("NOTIFY_SOCKET", &path)
             .env("WATCHDOG_USEC", WATCHDOG_USEC.to_string())
             // The notification path does not depend on SCHED_FIFO; keep the
@@ -104,6 +119,48 @@ fn watchdogs(m: &[(Instant, String)]) -> usize {
     m.iter().filter(|(_, s)| s.trim() == "WATCHDOG=1").count()
 }
 
+/// `READY=1` first and once, then at least 4 `WATCHDOG=1`, no more often
+/// than at half the watchdog interval; then a clean SIGTERM stop.
+fn ready_then_periodic_watchdog(name: &str, run: Run) {
+    let t0 = Instant::now();
+    // Generous bounds: the VM stalls every process for up to 100 ms.
+    let msgs = run.collect(Duration::from_secs(20), |m| watchdogs(m) >= 4);
+    let first = msgs.first().map(|(_, s)| s.trim().to_string());
+    assert_eq!(
+        first.as_deref(),
+        Some("READY=1"),
+        "{name}: first notification {msgs:?}"
+    );
+    assert_eq!(
+        msgs.iter().filter(|(_, s)| s.trim() == "READY=1").count(),
+        1,
+        "{name}: {msgs:?}"
+    );
+    let n = watchdogs(&msgs);
+    assert!(n >= 4, "{name}: {n} WATCHDOG=1 in 20 s: {msgs:?}");
+    // At half the watchdog interval, not every cycle: between the first
+    // and the last ping at most one per 100 ms (+1 for the edges; a
+    // stall only makes pings rarer).
+    let pings: Vec<Instant> = msgs
+        .iter()
+        .filter(|(_, s)| s.trim() == "WATCHDOG=1")
+        .map(|(t, _)| *t)
+        .collect();
+    let span = pings[pings.len() - 1] - pings[0];
+    let max = span.as_micros() as u64 / (WATCHDOG_USEC / 2) + 2;
+    assert!(
+        (pings.len() as u64) <= max,
+        "{name}: {} pings in {span:?}, at most {max} at half of {WATCHDOG_USEC} us",
+        pings.len()
+    );
+    run.stop(name);
+    eprintln!(
+        "{name}: READY=1 then {} WATCHDOG=1 over {span:?}; whole run {:?}",
+        pings.len(),
+        t0.elapsed()
+    );
+}
+
 #[test]
 fn every_flight_service_sends_ready_then_periodic_watchdog() {
     let _l = flight_lock();
@@ -111,45 +168,82 @@ fn every_flight_service_sends_ready_then_periodic_watchdog() {
     let _f = file_flight_lock();
     eprintln!("waited {:?} for /tmp/haptop-flight.lock", waited.elapsed());
     for name in SERVICES {
-        let t0 = Instant::now();
-        let run = Run::start(name, None);
-        // Generous bounds: the VM stalls every process for up to 100 ms.
-        let msgs = run.collect(Duration::from_secs(20), |m| watchdogs(m) >= 4);
-        let first = msgs.first().map(|(_, s)| s.trim().to_string());
-        assert_eq!(
-            first.as_deref(),
-            Some("READY=1"),
-            "{name}: first notification {msgs:?}"
-        );
-        assert_eq!(
-            msgs.iter().filter(|(_, s)| s.trim() == "READY=1").count(),
-            1,
-            "{name}: {msgs:?}"
-        );
-        let n = watchdogs(&msgs);
-        assert!(n >= 4, "{name}: {n} WATCHDOG=1 in 20 s: {msgs:?}");
-        // At half the watchdog interval, not every cycle: between the first
-        // and the last ping at most one per 100 ms (+1 for the edges; a
-        // stall only makes pings rarer).
-        let pings: Vec<Instant> = msgs
-            .iter()
-            .filter(|(_, s)| s.trim() == "WATCHDOG=1")
-            .map(|(t, _)| *t)
-            .collect();
-        let span = pings[pings.len() - 1] - pings[0];
-        let max = span.as_micros() as u64 / (WATCHDOG_USEC / 2) + 2;
-        assert!(
-            (pings.len() as u64) <= max,
-            "{name}: {} pings in {span:?}, at most {max} at half of {WATCHDOG_USEC} us",
-            pings.len()
-        );
-        run.stop(name);
-        eprintln!(
-            "{name}: READY=1 then {} WATCHDOG=1 over {span:?}; whole run {:?}",
-            pings.len(),
-            t0.elapsed()
-        );
+        ready_then_periodic_watchdog(name, Run::start(name, None));
     }
+}
+
+/// A free UDP port on loopback (bound, read, released).
+fn free_udp_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .and_then(|s| s.local_addr())
+        .expect("a free UDP port")
+        .port()
+}
+
+/// The link binaries (`haptop@uav-link`, `haptop@gs-link`): READY=1 once
+/// their iceoryx2 ports and Zenoh session exist, WATCHDOG=1 from the bridge
+/// loop. Each runs alone: the vehicle end listens on a free port with no
+/// ground station, the ground end dials a port where nothing listens (Zenoh
+/// keeps retrying in the background; the loop runs regardless).
+#[test]
+fn both_link_binaries_send_ready_then_periodic_watchdog() {
+    let _l = flight_lock();
+    let _f = file_flight_lock();
+    let keys = std::env::temp_dir().join(format!("haptop-notify-keys-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&keys);
+    let out = Command::new(haptop())
+        .args(["keys", "--out"])
+        .arg(&keys)
+        .args(["--vehicle-id", "uav1"])
+        .output()
+        .expect("running haptop keys");
+    assert!(out.status.success(), "haptop keys: {out:?}");
+    let k = keys.display().to_string();
+    let listen = format!("quic/127.0.0.1:{}", free_udp_port());
+    let nobody = format!("quic/127.0.0.1:{}", free_udp_port());
+    ready_then_periodic_watchdog(
+        "uav-link",
+        Run::start_exe(
+            "uav-link",
+            "haptop-uav-link",
+            &[],
+            &["--keys", &k, "--listen", &listen],
+            None,
+        ),
+    );
+    ready_then_periodic_watchdog(
+        "gs-link",
+        Run::start_exe(
+            "gs-link",
+            "haptop-gs-link",
+            &[],
+            &["--keys", &k, "--connect", &nobody],
+            None,
+        ),
+    );
+    let _ = std::fs::remove_dir_all(&keys);
+}
+
+/// `haptop-supervisor.service`: `haptop monitor` (systemd mode) sends
+/// READY=1 once its ports exist and WATCHDOG=1 from its 2 ms check loop,
+/// with none of the services it watches running.
+#[test]
+fn the_systemd_mode_supervisor_sends_ready_then_periodic_watchdog() {
+    let _l = flight_lock();
+    let _f = file_flight_lock();
+    let run = Run::start_exe(
+        "monitor",
+        "haptop",
+        &["monitor"],
+        &[
+            "--services",
+            "laser,avoidance,trajectory,controller,uav-link",
+            "--laser",
+            "true",
+        ],
+        None,
+    );
+    ready_then_periodic_watchdog("haptop monitor", run);
 }
 
 #[test]

@@ -8,7 +8,22 @@ use haptop_e2e::{bin_dir, haptop};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+/// The real-time flight services (SCHED_FIFO units).
 const SERVICES: [&str; 5] = ["haptic", "laser", "avoidance", "trajectory", "controller"];
+/// The WiFi link units (SCHED_OTHER, after the network is online).
+const LINKS: [(&str, &str); 2] = [("gs-link", "ground"), ("uav-link", "vehicle")];
+/// The vehicle's supervisor in systemd mode.
+const SUPERVISOR: &str = "haptop-supervisor.service";
+/// Every unit of each host, as `haptop config units --profile` writes them.
+const VEHICLE_UNITS: [&str; 6] = [
+    "haptop-supervisor.service",
+    "haptop@avoidance.service",
+    "haptop@controller.service",
+    "haptop@laser.service",
+    "haptop@trajectory.service",
+    "haptop@uav-link.service",
+];
+const GROUND_UNITS: [&str; 2] = ["haptop@gs-link.service", "haptop@haptic.service"];
 
 fn deploy() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy")
@@ -73,7 +88,8 @@ fn staged_units(tag: &str) -> (PathBuf, Vec<String>) {
 fn systemd_analyze_verify_passes_on_every_unit_and_target() {
     let (dir, names) = staged_units("verify");
     assert!(
-        names.iter().filter(|n| n.ends_with(".service")).count() == SERVICES.len()
+        names.iter().filter(|n| n.ends_with(".service")).count()
+            == VEHICLE_UNITS.len() + GROUND_UNITS.len()
             && names.iter().any(|n| n == "haptop.target")
             && names.iter().any(|n| n == "haptop-vehicle.target")
             && names.iter().any(|n| n == "haptop-ground.target"),
@@ -94,7 +110,9 @@ fn systemd_analyze_verify_passes_on_every_unit_and_target() {
     // they are (`systemd-analyze verify deploy/*.service deploy/*.target`).
     if SERVICES
         .iter()
+        .chain(LINKS.iter().map(|(n, _)| n))
         .all(|s| Path::new(&format!("/usr/local/bin/haptop-{s}")).exists())
+        && Path::new("/usr/local/bin/haptop").exists()
     {
         let files: Vec<String> = units_and_targets()
             .iter()
@@ -106,6 +124,16 @@ fn systemd_analyze_verify_passes_on_every_unit_and_target() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+fn sorted_files(dir: &Path, ext: &str) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+        .filter(|n| n.ends_with(ext))
+        .collect();
+    v.sort();
+    v
+}
+
 #[test]
 fn committed_units_are_what_the_schema_generates() {
     let dir = tmp("gen");
@@ -115,14 +143,43 @@ fn committed_units_are_what_the_schema_generates() {
         .output()
         .unwrap();
     assert!(st.status.success(), "{st:?}");
-    for s in SERVICES {
-        let name = format!("haptop@{s}.service");
-        let want = std::fs::read_to_string(dir.join(&name)).unwrap();
-        let have = std::fs::read_to_string(deploy().join(&name)).unwrap();
+    let generated = sorted_files(&dir, ".service");
+    assert_eq!(
+        generated,
+        sorted_files(&deploy(), ".service"),
+        "deploy/*.service are not the units `haptop config units` writes"
+    );
+    for name in &generated {
+        let want = std::fs::read_to_string(dir.join(name)).unwrap();
+        let have = std::fs::read_to_string(deploy().join(name)).unwrap();
         assert_eq!(
             have, want,
             "deploy/{name} differs from `haptop config units`: regenerate it"
         );
+    }
+    // Per host: exactly that host's units, and its target wants them all.
+    for (profile, want) in [
+        ("vehicle", &VEHICLE_UNITS[..]),
+        ("ground", &GROUND_UNITS[..]),
+    ] {
+        let d = tmp(&format!("gen-{profile}"));
+        let st = Command::new(haptop())
+            .args(["config", "units"])
+            .arg(&d)
+            .args(["--profile", profile])
+            .output()
+            .unwrap();
+        assert!(st.status.success(), "{st:?}");
+        assert_eq!(sorted_files(&d, ".service"), want, "{profile}");
+        let target =
+            std::fs::read_to_string(deploy().join(format!("haptop-{profile}.target"))).unwrap();
+        let mut wants: Vec<String> = setting(&target, "Wants")
+            .iter()
+            .flat_map(|l| l.split_whitespace().map(str::to_string).collect::<Vec<_>>())
+            .collect();
+        wants.sort();
+        assert_eq!(wants, want, "haptop-{profile}.target Wants=");
+        let _ = std::fs::remove_dir_all(&d);
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -177,6 +234,73 @@ fn units_carry_the_real_time_contract_and_the_iceoryx2_settings() {
         prio[1..].iter().all(|(_, p)| *p < haptic),
         "haptic must be the highest priority: {prio:?}"
     );
+    // The links: not real time, after the network is online.
+    for (s, side) in LINKS {
+        let u = std::fs::read_to_string(deploy().join(format!("haptop@{s}.service"))).unwrap();
+        let one = |k: &str| {
+            let v = setting(&u, k);
+            assert_eq!(v.len(), 1, "{s}: {k}= {v:?}");
+            v[0].clone()
+        };
+        assert_eq!(one("Type"), "notify", "{s}");
+        assert_eq!(one("Restart"), "on-failure", "{s}");
+        assert_eq!(one("RemoveIPC"), "no", "{s}");
+        assert_eq!(one("User"), "haptop", "{s}");
+        assert_eq!(one("After"), "network-online.target", "{s}");
+        assert_eq!(one("Wants"), "network-online.target", "{s}");
+        assert!(one("Nice").parse::<i32>().unwrap() < 0, "{s}");
+        assert!(
+            setting(&u, "CPUSchedulingPolicy").is_empty() && setting(&u, "CPUAffinity").is_empty(),
+            "{s}: the link is SCHED_OTHER, unpinned"
+        );
+        let ms: u64 = one("WatchdogSec")
+            .strip_suffix("ms")
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert!((100..=600_000).contains(&ms), "{s}");
+        assert_eq!(
+            one("ExecStart"),
+            format!(
+                "/usr/local/bin/haptop-{s} --config /etc/haptop/{side}.toml --domain ${{HAPTOP_DOMAIN}}"
+            )
+        );
+        assert_eq!(one("WantedBy"), format!("haptop-{side}.target"));
+    }
+    // The supervisor: real time between the vehicle loops and haptic, never
+    // given up on.
+    let u = std::fs::read_to_string(deploy().join(SUPERVISOR)).unwrap();
+    let one = |k: &str| {
+        let v = setting(&u, k);
+        assert_eq!(v.len(), 1, "supervisor: {k}= {v:?}");
+        v[0].clone()
+    };
+    assert_eq!(one("Type"), "notify");
+    assert_eq!(one("Restart"), "always");
+    assert_eq!(one("StartLimitIntervalSec"), "0");
+    assert_eq!(one("CPUSchedulingPolicy"), "fifo");
+    assert_eq!(one("User"), "haptop");
+    assert_eq!(one("RemoveIPC"), "no");
+    let sp: u32 = one("CPUSchedulingPriority").parse().unwrap();
+    assert!(
+        prio[1..].iter().all(|(_, p)| *p < sp) && sp < haptic,
+        "supervisor priority {sp}: {prio:?}"
+    );
+    let cpu = one("CPUAffinity");
+    for s in &SERVICES[1..] {
+        let v = std::fs::read_to_string(deploy().join(format!("haptop@{s}.service"))).unwrap();
+        assert_ne!(
+            setting(&v, "CPUAffinity"),
+            std::slice::from_ref(&cpu),
+            "{s} shares the supervisor's CPU"
+        );
+    }
+    let wd = one("WatchdogSec");
+    assert!(wd.ends_with("ms"), "{wd}");
+    assert_eq!(
+        one("ExecStart"),
+        "/usr/local/bin/haptop monitor --domain ${HAPTOP_DOMAIN} --services laser,avoidance,trajectory,controller,uav-link --laser true"
+    );
     let laser = std::fs::read_to_string(deploy().join("haptop@laser.service")).unwrap();
     assert!(laser.contains("--device /dev/hokuyo"), "{laser}");
     let rules = std::fs::read_to_string(deploy().join("99-haptop.rules")).unwrap();
@@ -228,47 +352,115 @@ fn config_check_rejects_a_bad_file_with_exit_1_and_file_line() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+fn mode(p: &Path) -> u32 {
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::metadata(p)
+        .unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+        .permissions()
+        .mode()
+        & 0o7777
+}
+
+fn install(profile: &str, root: &Path, extra: &[&str]) -> std::process::Output {
+    Command::new("sh")
+        .arg(deploy().join("install.sh"))
+        .arg(profile)
+        .args(extra)
+        .env("DESTDIR", root)
+        .env("BIN_DIR", bin_dir())
+        .env("NO_SYSTEMCTL", "1")
+        .output()
+        .unwrap()
+}
+
 #[test]
 fn install_sh_stages_binaries_units_config_and_rules() {
     let root = tmp("install");
-    for (profile, services) in [
-        (
-            "vehicle",
-            &["laser", "avoidance", "trajectory", "controller"][..],
-        ),
-        ("ground", &["haptic"][..]),
+    for (profile, units) in [
+        ("vehicle", &VEHICLE_UNITS[..]),
+        ("ground", &GROUND_UNITS[..]),
     ] {
-        let out = Command::new("sh")
-            .arg(deploy().join("install.sh"))
-            .arg(profile)
-            .env("DESTDIR", &root)
-            .env("BIN_DIR", bin_dir())
-            .env("NO_SYSTEMCTL", "1")
-            .output()
-            .unwrap();
+        let out = install(profile, &root, &[]);
         assert!(out.status.success(), "install.sh {profile}: {out:?}");
-        for s in services {
+        for u in units {
             assert!(
-                root.join(format!("usr/local/bin/haptop-{s}")).is_file(),
-                "{s}"
+                root.join(format!("etc/systemd/system/{u}")).is_file(),
+                "{u}"
             );
-            assert!(root
-                .join(format!("etc/systemd/system/haptop@{s}.service"))
-                .is_file());
+            if let Some(s) = u
+                .strip_prefix("haptop@")
+                .and_then(|s| s.strip_suffix(".service"))
+            {
+                assert!(
+                    root.join(format!("usr/local/bin/haptop-{s}")).is_file(),
+                    "{s}"
+                );
+            }
         }
         assert!(root
             .join(format!("etc/systemd/system/haptop-{profile}.target"))
             .is_file());
         assert!(root.join(format!("etc/haptop/{profile}.toml")).is_file());
+        // No credentials yet: the operator is told how to make them.
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(text.contains("haptop keys --out"), "{text}");
     }
+    // Staging both hosts into one root installs both hosts' units.
+    assert!(root
+        .join("etc/systemd/system/haptop@haptic.service")
+        .is_file());
     assert!(root.join("etc/udev/rules.d/99-haptop.rules").is_file());
     assert!(root.join("usr/local/bin/haptop").is_file());
+    assert_eq!(mode(&root.join("etc/haptop/keys")), 0o700);
     // A usage error is refused.
-    let out = Command::new("sh")
-        .arg(deploy().join("install.sh"))
-        .arg("moon")
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(2));
+    for bad in [
+        &["moon"][..],
+        &["vehicle", "--frobnicate"][..],
+        &["ground", "--san"][..],
+    ] {
+        let out = Command::new("sh")
+            .arg(deploy().join("install.sh"))
+            .args(bad)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{bad:?}");
+    }
     let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn install_sh_generate_keys_installs_this_hosts_credentials_and_sets_the_others_aside() {
+    for (profile, me, peer) in [("vehicle", "uav", "gs"), ("ground", "gs", "uav")] {
+        let root = tmp(&format!("keys-{profile}"));
+        let out = install(
+            profile,
+            &root,
+            &["--generate-keys", "--san", "192.168.1.20"],
+        );
+        assert!(out.status.success(), "install.sh {profile}: {out:?}");
+        let keys = root.join("etc/haptop/keys");
+        assert_eq!(mode(&keys), 0o700);
+        assert_eq!(mode(&keys.join(format!("{me}.key"))), 0o600);
+        assert_eq!(mode(&keys.join(format!("{me}.pem"))), 0o644);
+        assert!(keys.join("ca.pem").is_file());
+        assert!(
+            !keys.join(format!("{peer}.key")).exists(),
+            "{profile}: the peer's key stays out"
+        );
+        let other = if profile == "vehicle" {
+            "ground"
+        } else {
+            "vehicle"
+        };
+        let aside = root.join(format!("root/haptop-keys-for-{other}"));
+        assert_eq!(mode(&aside), 0o700);
+        assert_eq!(mode(&aside.join(format!("{peer}.key"))), 0o600);
+        assert!(aside.join("ca.pem").is_file() && aside.join(format!("{peer}.pem")).is_file());
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(text.contains("scp "), "{text}");
+        // A second run refuses to replace them.
+        let again = install(profile, &root, &["--generate-keys"]);
+        assert_eq!(again.status.code(), Some(1), "{again:?}");
+        let _ = std::fs::remove_dir_all(&root);
+    }
 }

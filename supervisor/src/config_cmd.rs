@@ -2,7 +2,7 @@
 //! configuration with its defaults, and generate the systemd units from it
 //! (the schema and the loader are `haptop-config`).
 
-use haptop_config::{load_file, show, unit_file, Config, Profile, FLIGHT_SERVICES};
+use haptop_config::{load_file, show, units, Config, Profile};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -46,12 +46,16 @@ enum ConfigCmd {
         #[arg(long, value_enum, default_value = "all")]
         profile: ProfileArg,
     },
-    /// Write the systemd unit `haptop@<service>.service` of every flight
-    /// service into DIR, from FILE (or the defaults).
+    /// Write the systemd units into DIR, from FILE (or the defaults):
+    /// `haptop@<service>.service` of every deployed service (the flight
+    /// services and the links) and the vehicle's `haptop-supervisor.service`.
     Units {
         dir: PathBuf,
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Which host's units to write.
+        #[arg(long, value_enum, default_value = "all")]
+        profile: ProfileArg,
     },
 }
 
@@ -84,15 +88,18 @@ pub fn run(a: ConfigArgs) -> anyhow::Result<ExitCode> {
             }
             Err(code) => Ok(code),
         },
-        ConfigCmd::Units { dir, config } => {
+        ConfigCmd::Units {
+            dir,
+            config,
+            profile,
+        } => {
             let c = match load(config.as_ref()) {
                 Ok(c) => c,
                 Err(code) => return Ok(code),
             };
             std::fs::create_dir_all(&dir)?;
-            for n in FLIGHT_SERVICES {
-                let text = unit_file(&c, n).ok_or_else(|| anyhow::anyhow!("no unit for {n}"))?;
-                let path = dir.join(format!("haptop@{n}.service"));
+            for (name, text) in units(&c, profile.into()) {
+                let path = dir.join(name);
                 std::fs::write(&path, text)
                     .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
                 println!("{}", path.display());

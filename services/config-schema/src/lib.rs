@@ -7,7 +7,8 @@
 //!   parameter struct `T` it reads and writes: key (ending in its unit),
 //!   unit, allowed [`Range`], description and accessors. The default is not
 //!   written in the row: it is `T::default()`. Build rows with
-//!   [`param_f!`], [`param_u!`], [`param_3!`] and [`param_s!`].
+//!   [`param_f!`], [`param_u!`], [`param_3!`], [`param_s!`] (paths) and
+//!   [`param_str!`] (other strings).
 //! - [`Schema<R>`]: sections of rows lifted onto a root struct `R` (a
 //!   service's own configuration, or `haptop_config::Config` for the whole
 //!   host) through accessor functions, plus the cross-field checks (each
@@ -38,7 +39,7 @@ use std::sync::Arc;
 use toml::Spanned;
 
 /// The sections of a host file, in file order.
-pub const SECTIONS: [&str; 11] = [
+pub const SECTIONS: [&str; 12] = [
     "haptic",
     "trajectory",
     "avoidance",
@@ -46,6 +47,7 @@ pub const SECTIONS: [&str; 11] = [
     "vehicle",
     "laser",
     "autopilot",
+    "link",
     "loops",
     "devices",
     "keys",
@@ -217,6 +219,19 @@ macro_rules! param_s {
             description: $desc,
             get: |c| $crate::Val::S(c.clone()),
             set: |c, v| if let $crate::Val::S(x) = v { *c = x.clone() } }
+    };
+}
+
+/// A string row with its own unit (what the text is: `id`, `endpoint`,
+/// `dir`, ...), for strings that are not file paths:
+/// `param_str!(key, unit, description, field.path)`.
+#[macro_export]
+macro_rules! param_str {
+    ($key:expr, $unit:literal, $desc:expr, $($f:ident).+) => {
+        $crate::Param { key: $key, unit: $unit, kind: $crate::Kind::Str, range: None,
+            description: $desc,
+            get: |c| $crate::Val::S(c.$($f).+.clone()),
+            set: |c, v| if let $crate::Val::S(x) = v { c.$($f).+ = x.clone() } }
     };
 }
 

@@ -7,7 +7,8 @@
 //! `TrajParams::PARAMS`, `AvoidParams::PARAMS`, `CtrlParams::PARAMS`,
 //! `VehicleParams::PARAMS`, the laser's `DriverParams::PARAMS` and
 //! `laser::driver::DEVICE_PARAMS`, the autopilot link's `PortParams::PARAMS`
-//! and `LinkParams::PARAMS`, `mavlink_link::key::KEY_PARAMS`. The host-level
+//! and `LinkParams::PARAMS`, `mavlink_link::key::KEY_PARAMS`, the WiFi
+//! link's `LinkConfig::PARAMS` (`[link]`). The host-level
 //! sections nobody else reads (`[loops]`, `[devices] haptic_device_path`,
 //! `[domains]`) are declared here. [`config_schema`] lifts them all onto
 //! [`Config`]; [`schema`] lists the rows. Defaults are not written in any
@@ -23,7 +24,8 @@
 //! own `validate()` runs, so cross-field rules (e.g. `r_u < d_crit < d*`)
 //! hold too. [`show`] prints the effective configuration as TOML with a
 //! comment per key giving unit, range and description; [`unit_file`] renders
-//! the systemd unit of a flight service from it (`deploy/`).
+//! the systemd unit of a deployed service from it and [`units`] every unit
+//! of a host, the supervisor's included (`deploy/`).
 //!
 //! The service binaries read the same file with `--config FILE`, each its
 //! own sections through the same rows and loader (`haptop-config-schema`):
@@ -39,6 +41,7 @@ pub use avoidance::AvoidParams;
 pub use controller::CtrlParams;
 pub use haptic::HapticParams;
 pub use laser::driver::DriverParams;
+pub use link::config::LinkConfig;
 pub use mavlink_link::link::LinkParams;
 pub use mavlink_link::port::PortParams;
 pub use sim::vehicle::VehicleParams;
@@ -48,9 +51,39 @@ pub use trajectory::TrajParams;
 /// `ground.toml`) that the units pass to the services with `--config`.
 pub const CONFIG_DIR: &str = "/etc/haptop";
 
-/// The flight services deployed as systemd units, in `ipc_types::SERVICES`
-/// order (the simulated world is not deployed).
+/// The real-time flight services (each with its `[loops]` contract), in
+/// `ipc_types::SERVICES` order (the simulated world is not deployed).
 pub const FLIGHT_SERVICES: [&str; 5] = ["haptic", "laser", "avoidance", "trajectory", "controller"];
+
+/// The unit of the vehicle's supervisor in systemd mode (`haptop monitor`).
+pub const SUPERVISOR_UNIT: &str = "haptop-supervisor.service";
+
+/// Nice value of the non-real-time deployed services (the links): ahead of
+/// everything else that is not real time on the host (logging, the
+/// recorder, shells), behind every SCHED_FIFO loop.
+pub const NON_RT_NICE: i32 = -10;
+
+/// Every service deployed as a systemd unit `haptop@<name>.service`: the
+/// processes of `ipc_types::SERVICES` that run on a host (not the
+/// simulated world), in that order: the flight services and the links.
+pub fn deployed_services() -> Vec<&'static str> {
+    ipc_types::SERVICES
+        .iter()
+        .filter(|s| s.side != ipc_types::Side::World)
+        .map(|s| s.name)
+        .collect()
+}
+
+/// The services of `side` (`ipc_types::Side::Vehicle` or `Ground`) that
+/// systemd runs, in `ipc_types::SERVICES` order: what the supervisor of
+/// that host watches.
+pub fn services_of(side: ipc_types::Side) -> Vec<&'static str> {
+    ipc_types::SERVICES
+        .iter()
+        .filter(|s| s.side == side)
+        .map(|s| s.name)
+        .collect()
+}
 
 /// The loop contract of one deployed service.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -113,6 +146,8 @@ pub struct Config {
     pub autopilot: PortParams,
     /// The MAVLink 2 protocol side of the autopilot link.
     pub mavlink: LinkParams,
+    /// The ground station <-> vehicle WiFi link (`[link]`).
+    pub link: LinkConfig,
     /// Indexed like [`FLIGHT_SERVICES`].
     pub loops: [LoopConfig; 5],
     pub devices: Devices,
@@ -151,6 +186,7 @@ impl Default for Config {
                 ..PortParams::default()
             },
             mavlink: LinkParams::default(),
+            link: LinkConfig::default(),
             loops,
             devices: Devices {
                 hokuyo_path: laser::driver::DEFAULT_DEVICE_PATH.into(),
@@ -289,6 +325,12 @@ pub fn config_schema() -> cs::Schema<Config> {
             LinkParams::PARAMS,
             |c| &c.mavlink,
             |c| &mut c.mavlink,
+        )
+        .section(
+            LinkConfig::SECTION,
+            LinkConfig::PARAMS,
+            |c| &c.link,
+            |c| &mut c.link,
         );
     type Part = (
         fn(&Config) -> &LoopConfig,
@@ -331,6 +373,7 @@ pub fn config_schema() -> cs::Schema<Config> {
     .check("laser", |c| c.laser.validate())
     .check("autopilot", |c| c.autopilot.validate())
     .check("autopilot", |c| c.mavlink.validate())
+    .check(LinkConfig::SECTION, |c| c.link.validate())
 }
 
 /// Every parameter (see the module doc), in file order. Ranges are those
@@ -397,7 +440,8 @@ impl Profile {
             || (p.section == "devices" && p.key == "haptic_device_path");
         match self {
             Profile::All => true,
-            Profile::Ground => ground_only || p.section == "domains",
+            // `[link]` is on both: each host's side of the WiFi link.
+            Profile::Ground => ground_only || p.section == "domains" || p.section == "link",
             Profile::Vehicle => !ground_only,
         }
     }
@@ -420,16 +464,36 @@ pub fn show(cfg: &Config, profile: Profile) -> String {
     out
 }
 
-/// The systemd unit `haptop@<name>.service` of a flight service, from the
-/// configuration's loop contract. `None` for a name not in
-/// [`FLIGHT_SERVICES`].
-pub fn unit_file(cfg: &Config, name: &str) -> Option<String> {
-    let i = FLIGHT_SERVICES.iter().position(|n| *n == name)?;
-    let l = &cfg.loops[i];
-    let side = match ipc_types::service_by_name(name).map(|(_, s)| s.side) {
+/// The host of a deployed service: `"ground"` or `"vehicle"`.
+fn side_name(name: &str) -> &'static str {
+    match ipc_types::service_by_name(name).map(|(_, s)| s.side) {
         Some(ipc_types::Side::Ground) => "ground",
         _ => "vehicle",
+    }
+}
+
+/// The iceoryx2 domain of a host (`"ground"` or `"vehicle"`).
+fn domain_of<'a>(cfg: &'a Config, side: &str) -> &'a str {
+    if side == "ground" {
+        &cfg.domains.ground_prefix
+    } else {
+        &cfg.domains.vehicle_prefix
+    }
+}
+
+/// The systemd unit `haptop@<name>.service` of a deployed service (see
+/// [`deployed_services`]): a flight service from its `[loops]` contract
+/// (SCHED_FIFO, pinned), a link from `[link]` (SCHED_OTHER with `Nice=`,
+/// after the network is online). `None` for any other name.
+pub fn unit_file(cfg: &Config, name: &str) -> Option<String> {
+    if !deployed_services().contains(&name) {
+        return None;
+    }
+    let Some(i) = FLIGHT_SERVICES.iter().position(|n| *n == name) else {
+        return Some(link_unit_file(cfg, name));
     };
+    let l = &cfg.loops[i];
+    let side = side_name(name);
     // Each service reads its own sections of the host file. The laser's
     // device is also passed as a flag (which wins over the file): both come
     // from the same `[devices] hokuyo_path`, since install.sh generates the
@@ -504,13 +568,200 @@ WantedBy=haptop-{side}.target
         prio = l.rt_priority,
         cpu = l.cpu,
         wd = l.watchdog_ms,
-        domain = if side == "ground" {
-            &cfg.domains.ground_prefix
-        } else {
-            &cfg.domains.vehicle_prefix
-        },
+        domain = domain_of(cfg, side),
     );
     Some(s)
+}
+
+/// The unit of a link service (`gs-link`, `uav-link`): not real time.
+fn link_unit_file(cfg: &Config, name: &str) -> String {
+    let side = side_name(name);
+    let (peer, role) = if side == "ground" {
+        ("vehicle", "connects to the vehicle's [link] endpoint")
+    } else {
+        ("ground station", "listens on [link] endpoint")
+    };
+    format!(
+        "# Generated by `haptop config units` from haptop-config ([link] of the host
+# file: watchdog {wd} ms; ipc_types::SERVICES \"{name}\": SCHED_OTHER). Do not
+# edit: change the configuration and regenerate (deploy/install.sh generates
+# the installed units from the host file).
+# The link reads [link] (vehicle id, endpoint, keys directory) from the host
+# file (--config); it {role}.
+[Unit]
+Description=haptop {name} service ({side}): the WiFi link to the {peer} (Zenoh, QUIC, mTLS)
+Documentation=file:/usr/local/share/doc/haptop/README.md
+PartOf=haptop-{side}.target haptop.target
+# The link binds or dials an address of the WiFi interface: wait until the
+# network is configured (network-online.target, not just network.target).
+After=network-online.target
+Wants=network-online.target
+# Restart intensity: more than 5 starts in 30 s leave the unit failed.
+StartLimitIntervalSec=30s
+StartLimitBurst=5
+
+[Service]
+# READY=1 once its iceoryx2 ports and Zenoh session exist, WATCHDOG=1 from
+# its bridge loop every WatchdogSec/2 (services/link/src/shell.rs).
+Type=notify
+NotifyAccess=main
+WatchdogSec={wd}ms
+Environment=HAPTOP_DOMAIN={domain}
+EnvironmentFile=-/etc/haptop/haptop.env
+ExecStart=/usr/local/bin/haptop-{name} --config {CONFIG_DIR}/{side}.toml --domain ${{HAPTOP_DOMAIN}}
+Restart=on-failure
+RestartSec=200ms
+TimeoutStartSec=10s
+# SIGTERM ends the loop cleanly: last health sample, Zenoh session closed
+# (the peer learns at once), ports released.
+KillSignal=SIGTERM
+TimeoutStopSec=5s
+# The same system user as every haptop service (iceoryx2 shared memory); it
+# owns the keys directory (mode 0700, private keys 0600).
+User=haptop
+Group=haptop
+RemoveIPC=no
+PrivateTmp=no
+# Not real time: Zenoh's runtime threads allocate and block, so the link is
+# SCHED_OTHER (ipc_types::SERVICES rt_priority 0), unpinned, ahead of the
+# host's other non-real-time processes.
+Nice={nice}
+
+[Install]
+WantedBy=haptop-{side}.target
+",
+        wd = cfg.link.watchdog_ms,
+        domain = domain_of(cfg, side),
+        nice = NON_RT_NICE,
+    )
+}
+
+/// The CPU and SCHED_FIFO priority of the vehicle's supervisor in systemd
+/// mode, from the vehicle's `[loops]`:
+///
+/// - **priority**: one above the highest vehicle loop. A hung service may
+///   spin at its own SCHED_FIFO priority; the checker that must notice and
+///   SIGKILL it cannot sit below it if they ever share a CPU. It stays below
+///   the haptic loop's (the highest by contract: the 1 kHz force loop, on a
+///   bench host that runs both sides) as long as the vehicle loops are below
+///   it (`[loops]` default: 76 < 80).
+/// - **CPU**: the lowest CPU index no vehicle loop is pinned to (CPU 1 on
+///   the 2-core Atom: the loops are on CPU 0), so its 500 Hz wake-ups never
+///   preempt a flight loop and a spinning one cannot starve it. It is pinned
+///   like every real-time process, so its latency does not depend on the
+///   scheduler's placement.
+pub fn supervisor_rt(cfg: &Config) -> (u64, u64) {
+    let vehicle: Vec<&LoopConfig> = FLIGHT_SERVICES
+        .iter()
+        .zip(&cfg.loops)
+        .filter(|(n, _)| side_name(n) == "vehicle")
+        .map(|(_, l)| l)
+        .collect();
+    let prio = vehicle
+        .iter()
+        .map(|l| l.rt_priority)
+        .max()
+        .unwrap_or(0)
+        .saturating_add(1)
+        .clamp(1, 99);
+    let cpu = (0u64..)
+        .find(|c| vehicle.iter().all(|l| l.cpu != *c))
+        .unwrap_or(0);
+    (prio, cpu)
+}
+
+/// `WatchdogSec=` of the supervisor unit \[ms\]: the rule of every service
+/// ([`default_watchdog_ms`]) at its 2 ms check period.
+pub fn supervisor_watchdog_ms() -> u64 {
+    default_watchdog_ms(
+        "supervisor",
+        ipc_types::contract::limits::CHECK_PERIOD_NS / 1_000,
+    )
+}
+
+/// The vehicle's `haptop-supervisor.service`: `haptop monitor` (systemd
+/// mode) watching every vehicle service of [`services_of`].
+pub fn supervisor_unit_file(cfg: &Config) -> String {
+    let (prio, cpu) = supervisor_rt(cfg);
+    let watched = services_of(ipc_types::Side::Vehicle);
+    let laser = watched.contains(&"laser");
+    format!(
+        "# Generated by `haptop config units` from haptop-config (the vehicle's
+# [loops]: SCHED_FIFO {prio}, CPU {cpu}, see haptop_config::supervisor_rt; watchdog
+# {wd} ms). Do not edit: change the configuration and regenerate.
+#
+# The supervisor in systemd mode (`haptop monitor`): systemd runs every
+# service (haptop@*.service, Restart=on-failure); this process watches them
+# every 2 ms, publishes the flight mode (safe hover on a lost link, joystick,
+# laser or vehicle stream, or a crash loop) and SIGKILLs a hung service so
+# that systemd restarts it. systemd restarts the supervisor itself.
+[Unit]
+Description=haptop supervisor (vehicle, systemd mode): deadlines, safe hover, hung services killed for systemd to restart
+Documentation=file:/usr/local/share/doc/haptop/README.md
+PartOf=haptop-vehicle.target haptop.target
+After=network.target
+# Never give up on it: without the supervisor nobody commands a safe hover.
+StartLimitIntervalSec=0
+
+[Service]
+# READY=1 once its ports exist, WATCHDOG=1 from its 2 ms check loop.
+Type=notify
+NotifyAccess=main
+WatchdogSec={wd}ms
+Environment=HAPTOP_DOMAIN={domain}
+EnvironmentFile=-/etc/haptop/haptop.env
+ExecStart=/usr/local/bin/haptop monitor --domain ${{HAPTOP_DOMAIN}} --services {services} --laser {laser}
+Restart=always
+RestartSec=200ms
+TimeoutStartSec=10s
+KillSignal=SIGTERM
+TimeoutStopSec=5s
+# The services' user: it may signal them and open their pidfds, and it
+# maps their iceoryx2 shared memory.
+User=haptop
+Group=haptop
+RemoveIPC=no
+PrivateTmp=no
+# `haptop status`: the control socket in /run/haptop, kept across restarts.
+RuntimeDirectory=haptop
+RuntimeDirectoryMode=0755
+RuntimeDirectoryPreserve=restart
+# Real time, pinned: see the header.
+CPUSchedulingPolicy=fifo
+CPUSchedulingPriority={prio}
+CPUSchedulingResetOnFork=yes
+CPUAffinity={cpu}
+LimitRTPRIO={prio}
+LimitRTTIME=infinity
+LimitMEMLOCK=infinity
+
+[Install]
+WantedBy=haptop-vehicle.target
+",
+        wd = supervisor_watchdog_ms(),
+        domain = cfg.domains.vehicle_prefix,
+        services = watched.join(","),
+    )
+}
+
+/// Every unit of `profile`'s hosts as (file name, text): the
+/// `haptop@<name>.service` of each [`deployed_services`] entry of the host,
+/// and on the vehicle [`SUPERVISOR_UNIT`]. What `haptop config units`
+/// writes and `deploy/` holds.
+pub fn units(cfg: &Config, profile: Profile) -> Vec<(String, String)> {
+    let mut out: Vec<(String, String)> = deployed_services()
+        .into_iter()
+        .filter(|n| match profile {
+            Profile::All => true,
+            Profile::Vehicle => side_name(n) == "vehicle",
+            Profile::Ground => side_name(n) == "ground",
+        })
+        .filter_map(|n| unit_file(cfg, n).map(|t| (format!("haptop@{n}.service"), t)))
+        .collect();
+    if profile != Profile::Ground {
+        out.push((SUPERVISOR_UNIT.to_string(), supervisor_unit_file(cfg)));
+    }
+    out
 }
 
 #[cfg(test)]
@@ -706,5 +957,105 @@ mod tests {
         let u = unit_file(&c, "laser").unwrap();
         assert!(u.contains("--device /dev/hokuyo"), "{u}");
         assert!(unit_file(&c, "sim").is_none());
+        assert!(unit_file(&c, "supervisor").is_none());
+    }
+
+    #[test]
+    fn link_units_are_not_real_time_and_wait_for_the_network() {
+        let c = Config::default();
+        for (n, side) in [("uav-link", "vehicle"), ("gs-link", "ground")] {
+            let u = unit_file(&c, n).unwrap();
+            assert!(u.contains(&format!("ExecStart=/usr/local/bin/haptop-{n} --config /etc/haptop/{side}.toml --domain ${{HAPTOP_DOMAIN}}\n")), "{u}");
+            assert!(
+                u.contains("Type=notify\n") && u.contains("WatchdogSec=2000ms\n"),
+                "{u}"
+            );
+            assert!(
+                u.contains("After=network-online.target\nWants=network-online.target\n"),
+                "{u}"
+            );
+            assert!(
+                u.contains("Nice=-10\n") && !u.contains("CPUScheduling"),
+                "{u}"
+            );
+            assert!(
+                u.contains(&format!("WantedBy=haptop-{side}.target\n")),
+                "{u}"
+            );
+        }
+        let mut c = Config::default();
+        c.link.watchdog_ms = 3_000;
+        assert!(unit_file(&c, "uav-link")
+            .unwrap()
+            .contains("WatchdogSec=3000ms\n"));
+    }
+
+    #[test]
+    fn the_supervisor_unit_watches_every_vehicle_service_between_the_priorities() {
+        let c = Config::default();
+        let u = supervisor_unit_file(&c);
+        assert!(u.contains("ExecStart=/usr/local/bin/haptop monitor --domain ${HAPTOP_DOMAIN} --services laser,avoidance,trajectory,controller,uav-link --laser true\n"), "{u}");
+        assert!(
+            u.contains("Restart=always\n") && u.contains("Type=notify\n"),
+            "{u}"
+        );
+        assert!(u.contains("WatchdogSec=500ms\n"), "{u}");
+        let (prio, cpu) = supervisor_rt(&c);
+        assert_eq!((prio, cpu), (76, 1));
+        let haptic = c.loops[0].rt_priority;
+        assert!(c.loops[1..].iter().all(|l| l.rt_priority < prio) && prio < haptic);
+        assert!(c.loops[1..].iter().all(|l| l.cpu != cpu));
+        assert!(
+            u.contains("CPUSchedulingPriority=76\nCPUSchedulingResetOnFork=yes\nCPUAffinity=1\n"),
+            "{u}"
+        );
+        // follows [loops]
+        let mut c2 = c.clone();
+        c2.loops[4].rt_priority = 77;
+        c2.loops[1].cpu = 1;
+        assert_eq!(supervisor_rt(&c2), (78, 2));
+    }
+
+    #[test]
+    fn units_per_host() {
+        let c = Config::default();
+        let names = |p| units(&c, p).into_iter().map(|(n, _)| n).collect::<Vec<_>>();
+        assert_eq!(
+            names(Profile::Vehicle),
+            [
+                "haptop@laser.service",
+                "haptop@avoidance.service",
+                "haptop@trajectory.service",
+                "haptop@controller.service",
+                "haptop@uav-link.service",
+                "haptop-supervisor.service"
+            ]
+        );
+        assert_eq!(
+            names(Profile::Ground),
+            ["haptop@haptic.service", "haptop@gs-link.service"]
+        );
+        assert_eq!(names(Profile::All).len(), 8);
+    }
+
+    #[test]
+    fn the_link_section_is_checked_with_its_positions() {
+        let e = err("[link]\nvehicle_id = \"uav 1\"\n");
+        assert!(
+            e.starts_with("t.toml:1:2: [link]: vehicle id \"uav 1\""),
+            "{e}"
+        );
+        let e = err("[link]\nendpoint = \"quic/10.0.0.1\"\n");
+        assert!(e.starts_with("t.toml:1:2: [link]: bad endpoint"), "{e}");
+        let e = err("[link]\nkeys = \"/k\"\n");
+        assert!(
+            e.starts_with(
+                "t.toml:2:1: unknown key [link] keys; allowed keys: vehicle_id, endpoint, keys_dir"
+            ),
+            "{e}"
+        );
+        let c = load_str("t.toml", "[link]\nendpoint = \"quic/192.168.1.20:7447\"\n").unwrap();
+        assert_eq!(c.link.endpoint, "quic/192.168.1.20:7447");
+        assert!(show(&c, Profile::Ground).contains("\n[link]\n"));
     }
 }

@@ -24,12 +24,14 @@
 //! - [`guard`]: replay and freshness guard;
 //! - [`streams`]: key expressions, kinds, priorities, identities;
 //! - [`keys`]: credentials (`haptop keys`), the key-permission check;
-//! - [`zconfig`]: the Zenoh configuration and ACL of each side.
+//! - [`zconfig`]: the Zenoh configuration and ACL of each side;
+//! - [`config`]: the `[link]` section of the host file.
 //!
 //! The I/O: [`ring`] (Zenoh callback → bridge thread) and [`shell`] (the
 //! two processes). See `README.md` for topics, rates, sizes, QoS and the
 //! security model.
 
+pub mod config;
 pub mod guard;
 pub mod keys;
 pub mod map;

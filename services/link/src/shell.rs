@@ -19,6 +19,7 @@
 //! allocate and block). The bridge's own code allocates nothing per
 //! message; Zenoh's `put` copies each payload into a buffer of its own.
 
+use crate::config::LinkConfig;
 use crate::guard::{ReplayGuard, Verdict, FEEDBACK_MAX_AGE_NS, SETPOINT_MAX_AGE_NS};
 use crate::keys::{self, Role};
 use crate::map::decimate;
@@ -27,6 +28,7 @@ use crate::ring::{RxRing, RxSlot};
 use crate::streams::{down_all, up_all, validate_vehicle_id, Stream};
 use crate::wire::{self, Header, MapMsg, WireBuf, MAX_WIRE_BYTES};
 use crate::zconfig::{self, LinkEndpoint, Side};
+use haptop_config_schema::ConfigError;
 use haptop_runtime::health::LoopStats;
 use haptop_runtime::notify::Notifier;
 use haptop_runtime::periodic::Tick;
@@ -36,7 +38,7 @@ use ipc_types::{
     TrajectorySetpoint, VehicleState,
 };
 use std::io::Read;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::time::Duration;
@@ -59,7 +61,8 @@ pub const SETPOINT_MIN_INTERVAL_NS: u64 = 4_000_000;
 /// How often the Zenoh link list is checked and reported on change \[ns\].
 pub const LINK_REPORT_PERIOD_NS: u64 = 1_000_000_000;
 
-/// Arguments of `haptop-gs-link`.
+/// Arguments of `haptop-gs-link`. Without `--config` the `[link]` defaults
+/// of [`LinkConfig`] apply; each flag wins over the file.
 #[derive(clap::Parser, Debug, Clone)]
 #[command(
     name = "haptop-gs-link",
@@ -69,18 +72,25 @@ pub struct GsArgs {
     /// iceoryx2 domain (resource prefix) of the ground station.
     #[arg(long, value_name = "PREFIX", default_value = ipc_types::DEFAULT_GROUND_PREFIX)]
     pub domain: String,
-    /// Vehicle id: key expressions haptop/<ID>/…, certificate names haptop-gs-<ID>, haptop-uav-<ID>.
-    #[arg(long, value_name = "ID", default_value = "uav1")]
-    pub vehicle_id: String,
-    /// The vehicle link's endpoint (or an impairing proxy's), e.g. quic/192.168.1.20:7447.
+    /// Vehicle id: key expressions haptop/<ID>/…, certificate names haptop-gs-<ID>, haptop-uav-<ID> [default: [link] vehicle_id, uav1].
+    #[arg(long, value_name = "ID")]
+    pub vehicle_id: Option<String>,
+    /// The vehicle link's endpoint (or an impairing proxy's), e.g. quic/192.168.1.20:7447 [default: [link] endpoint; required without --config].
     #[arg(long, value_name = "ENDPOINT")]
-    pub connect: String,
-    /// Directory with ca.pem, gs.pem and gs.key (key mode 0600).
+    pub connect: Option<String>,
+    /// Directory with ca.pem, gs.pem and gs.key (key mode 0600) [default: [link] keys_dir, /etc/haptop/keys].
     #[arg(long, value_name = "DIR")]
-    pub keys: PathBuf,
+    pub keys: Option<PathBuf>,
+    /// Read [link] from the host file FILE (e.g. /etc/haptop/ground.toml); an error refuses the start with file:line:col.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Print the effective [link] parameters as TOML and exit.
+    #[arg(long)]
+    pub print_config: bool,
 }
 
-/// Arguments of `haptop-uav-link`.
+/// Arguments of `haptop-uav-link`. Without `--config` the `[link]`
+/// defaults of [`LinkConfig`] apply; each flag wins over the file.
 #[derive(clap::Parser, Debug, Clone)]
 #[command(
     name = "haptop-uav-link",
@@ -90,15 +100,68 @@ pub struct UavArgs {
     /// iceoryx2 domain (resource prefix) of the vehicle.
     #[arg(long, value_name = "PREFIX", default_value = ipc_types::DEFAULT_VEHICLE_PREFIX)]
     pub domain: String,
-    /// Vehicle id: key expressions haptop/<ID>/…, certificate names haptop-gs-<ID>, haptop-uav-<ID>.
-    #[arg(long, value_name = "ID", default_value = "uav1")]
-    pub vehicle_id: String,
-    /// Endpoint to listen on (UDP).
-    #[arg(long, value_name = "ENDPOINT", default_value = "quic/0.0.0.0:7447")]
-    pub listen: String,
-    /// Directory with ca.pem, uav.pem and uav.key (key mode 0600).
+    /// Vehicle id: key expressions haptop/<ID>/…, certificate names haptop-gs-<ID>, haptop-uav-<ID> [default: [link] vehicle_id, uav1].
+    #[arg(long, value_name = "ID")]
+    pub vehicle_id: Option<String>,
+    /// Endpoint to listen on (UDP) [default: [link] endpoint, quic/0.0.0.0:7447].
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Option<String>,
+    /// Directory with ca.pem, uav.pem and uav.key (key mode 0600) [default: [link] keys_dir, /etc/haptop/keys].
     #[arg(long, value_name = "DIR")]
-    pub keys: PathBuf,
+    pub keys: Option<PathBuf>,
+    /// Read [link] from the host file FILE (e.g. /etc/haptop/vehicle.toml); an error refuses the start with file:line:col.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Print the effective [link] parameters as TOML and exit.
+    #[arg(long)]
+    pub print_config: bool,
+}
+
+/// The effective `[link]` parameters: the defaults, overlaid by `[link]`
+/// of `file`, overlaid by the flags given.
+pub fn effective_config(
+    file: Option<&Path>,
+    vehicle_id: Option<&str>,
+    endpoint: Option<&str>,
+    keys: Option<&Path>,
+) -> Result<LinkConfig, ConfigError> {
+    let mut c = haptop_runtime::config::load(&LinkConfig::schema(), LinkConfig::default(), file)?;
+    if let Some(v) = vehicle_id {
+        c.vehicle_id = v.to_string();
+    }
+    if let Some(e) = endpoint {
+        c.endpoint = e.to_string();
+    }
+    if let Some(k) = keys {
+        c.keys_dir = k.display().to_string();
+    }
+    Ok(c)
+}
+
+/// What `main` does before the link starts: the configuration, or the exit
+/// code (`--print-config` printed, a bad file reported).
+fn configure(
+    name: &str,
+    file: Option<&Path>,
+    vehicle_id: Option<&str>,
+    endpoint: Option<&str>,
+    keys: Option<&Path>,
+    print_config: bool,
+) -> Result<LinkConfig, ExitCode> {
+    let c = effective_config(file, vehicle_id, endpoint, keys).map_err(|e| {
+        eprintln!("{e}");
+        ExitCode::from(1)
+    })?;
+    if print_config {
+        return Err(haptop_runtime::config::print(
+            name,
+            &LinkConfig::schema(),
+            &c,
+            &LinkConfig::default(),
+            file,
+        ));
+    }
+    Ok(c)
 }
 
 /// A random, non-zero per-process session id (getrandom(2)).
@@ -154,17 +217,46 @@ pub fn gs_main() -> ExitCode {
         Ok(a) => a,
         Err(c) => return c,
     };
+    let c = match configure(
+        "gs-link",
+        a.config.as_deref(),
+        a.vehicle_id.as_deref(),
+        a.connect.as_deref(),
+        a.keys.as_deref(),
+        a.print_config,
+    ) {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
+    if a.connect.is_none() && a.config.is_none() {
+        eprintln!(
+            "{BIN}: --connect ENDPOINT (the vehicle's, e.g. quic/192.168.1.20:{}) or --config FILE with [link] endpoint is required",
+            crate::config::DEFAULT_PORT
+        );
+        return ExitCode::from(2);
+    }
     let setup = || -> Result<Setup, String> {
-        validate_vehicle_id(&a.vehicle_id)?;
-        let ep = zconfig::parse_endpoint(&a.connect)?;
-        let creds = keys::load(&a.keys, Role::Ground).map_err(|e| e.to_string())?;
-        let config = zconfig::session_config(Side::Ground, &a.vehicle_id, &ep, &creds, true)?;
+        validate_vehicle_id(&c.vehicle_id)?;
+        let ep = zconfig::parse_endpoint(&c.endpoint)?;
+        if zconfig::is_unspecified(&ep) {
+            return Err(format!(
+                "endpoint {} is a listen address, not the vehicle's: set [link] endpoint{} (or --connect) to the vehicle's address, e.g. quic/192.168.1.20:{}",
+                c.endpoint,
+                a.config
+                    .as_ref()
+                    .map(|f| format!(" in {}", f.display()))
+                    .unwrap_or_default(),
+                crate::config::DEFAULT_PORT
+            ));
+        }
+        let creds = keys::load(Path::new(&c.keys_dir), Role::Ground).map_err(|e| e.to_string())?;
+        let config = zconfig::session_config(Side::Ground, &c.vehicle_id, &ep, &creds, true)?;
         Ok(Setup {
             side: Side::Ground,
             name: "gs-link",
             service: svc::GS_LINK,
             domain: a.domain.clone(),
-            vehicle_id: a.vehicle_id.clone(),
+            vehicle_id: c.vehicle_id.clone(),
             endpoint: ep,
             config,
         })
@@ -179,18 +271,29 @@ pub fn uav_main() -> ExitCode {
         Ok(a) => a,
         Err(c) => return c,
     };
+    let c = match configure(
+        "uav-link",
+        a.config.as_deref(),
+        a.vehicle_id.as_deref(),
+        a.listen.as_deref(),
+        a.keys.as_deref(),
+        a.print_config,
+    ) {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
     let setup = || -> Result<Setup, String> {
-        validate_vehicle_id(&a.vehicle_id)?;
-        let ep = zconfig::parse_endpoint(&a.listen)?;
-        let creds = keys::load(&a.keys, Role::Vehicle).map_err(|e| e.to_string())?;
+        validate_vehicle_id(&c.vehicle_id)?;
+        let ep = zconfig::parse_endpoint(&c.endpoint)?;
+        let creds = keys::load(Path::new(&c.keys_dir), Role::Vehicle).map_err(|e| e.to_string())?;
         zconfig::check_listen_port(&ep)?;
-        let config = zconfig::session_config(Side::Vehicle, &a.vehicle_id, &ep, &creds, true)?;
+        let config = zconfig::session_config(Side::Vehicle, &c.vehicle_id, &ep, &creds, true)?;
         Ok(Setup {
             side: Side::Vehicle,
             name: "uav-link",
             service: svc::UAV_LINK,
             domain: a.domain.clone(),
-            vehicle_id: a.vehicle_id.clone(),
+            vehicle_id: c.vehicle_id.clone(),
             endpoint: ep,
             config,
         })
@@ -868,13 +971,20 @@ mod tests {
         ])
         .unwrap();
         assert_eq!(g.domain, ipc_types::DEFAULT_GROUND_PREFIX);
-        assert_eq!(g.vehicle_id, "uav1");
+        assert_eq!(g.vehicle_id, None);
         let u = UavArgs::try_parse_from(["haptop-uav-link", "--keys", "/k"]).unwrap();
         assert_eq!(u.domain, ipc_types::DEFAULT_VEHICLE_PREFIX);
-        assert_eq!(u.listen, "quic/0.0.0.0:7447");
+        // the defaults are [link]'s, the flags win over them
+        let c = effective_config(None, None, u.listen.as_deref(), u.keys.as_deref()).unwrap();
+        assert_eq!(c.endpoint, "quic/0.0.0.0:7447");
+        assert_eq!(c.vehicle_id, "uav1");
+        assert_eq!(c.keys_dir, "/k");
+        let c = effective_config(None, None, None, None).unwrap();
+        assert_eq!(c.keys_dir, "/etc/haptop/keys");
         // there is no unauthenticated mode
         assert!(UavArgs::try_parse_from(["x", "--keys", "/k", "--insecure-no-tls"]).is_err());
-        let e = GsArgs::try_parse_from(["haptop-gs-link", "--keys", "/k"]).unwrap_err();
+        let e =
+            GsArgs::try_parse_from(["haptop-gs-link", "--keys", "/k", "--connect"]).unwrap_err();
         let line = one_line_clap_error("haptop-gs-link", &e);
         assert!(!line.contains('\n'));
         assert!(line.contains("--connect"), "{line}");

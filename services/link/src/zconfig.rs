@@ -66,18 +66,7 @@ pub struct LinkEndpoint {
 /// message); the address must resolve.
 pub fn parse_endpoint(s: &str) -> Result<LinkEndpoint, String> {
     let bad = |why: &str| format!("bad endpoint {s:?}: {why}");
-    let mut ep = EndPoint::from_str(s).map_err(|e| bad(&e.to_string()))?;
-    if ep.protocol().as_str() != "quic" {
-        return Err(bad(
-            "only quic/HOST:PORT is supported (TLS 1.3 with datagrams; there is no unencrypted mode)",
-        ));
-    }
-    for (k, v) in ep.metadata().iter() {
-        match (k, v) {
-            ("mixed_rel", "1") | ("multistream", _) => {}
-            _ => return Err(bad(&format!("metadata {k}={v} is not allowed"))),
-        }
-    }
+    let mut ep = check_endpoint_syntax(s)?;
     let address = ep.address().as_str().to_string();
     let addr = address
         .to_socket_addrs()
@@ -94,6 +83,41 @@ pub fn parse_endpoint(s: &str) -> Result<LinkEndpoint, String> {
         endpoint: ep.to_string(),
         addr,
     })
+}
+
+/// The checks of [`parse_endpoint`] that need no name resolution (what
+/// `haptop config check` can verify on any host): Zenoh's endpoint syntax,
+/// the `quic` protocol, the allowed metadata, a `HOST:PORT` address with a
+/// port in 1..=65535.
+pub fn check_endpoint_syntax(s: &str) -> Result<EndPoint, String> {
+    let bad = |why: &str| format!("bad endpoint {s:?}: {why}");
+    let ep = EndPoint::from_str(s).map_err(|e| bad(&e.to_string()))?;
+    if ep.protocol().as_str() != "quic" {
+        return Err(bad(
+            "only quic/HOST:PORT is supported (TLS 1.3 with datagrams; there is no unencrypted mode)",
+        ));
+    }
+    for (k, v) in ep.metadata().iter() {
+        match (k, v) {
+            ("mixed_rel", "1") | ("multistream", _) => {}
+            _ => return Err(bad(&format!("metadata {k}={v} is not allowed"))),
+        }
+    }
+    let address = ep.address().as_str();
+    match address.rsplit_once(':') {
+        Some((host, port)) if !host.is_empty() => match port.parse::<u16>() {
+            Ok(0) => Err(bad("port 0 (give the port the other side uses)")),
+            Ok(_) => Ok(ep),
+            Err(_) => Err(bad(&format!("{port:?} is not a UDP port"))),
+        },
+        _ => Err(bad(&format!("{address:?} is not HOST:PORT"))),
+    }
+}
+
+/// Whether the endpoint's host is the unspecified address (`0.0.0.0`,
+/// `[::]`): a place to listen, never one to connect to.
+pub fn is_unspecified(ep: &LinkEndpoint) -> bool {
+    ep.addr.ip().is_unspecified()
 }
 
 /// Fails with a clear message when the UDP port of `ep` cannot be bound
@@ -273,6 +297,32 @@ mod tests {
             assert!(r.is_err(), "{bad:?} accepted: {r:?}");
             assert!(r.unwrap_err().starts_with("bad endpoint"));
         }
+    }
+
+    #[test]
+    fn the_syntax_check_needs_no_resolution() {
+        // a name this host cannot resolve passes the syntax check only
+        assert!(check_endpoint_syntax("quic/no.such.host.invalid:7447").is_ok());
+        assert!(check_endpoint_syntax("quic/[::]:7447").is_ok());
+        for bad in [
+            "tcp/127.0.0.1:7447",
+            "quic/127.0.0.1",
+            "quic/127.0.0.1:99999",
+            "quic/127.0.0.1:0",
+            "quic/:7447",
+            "quic/127.0.0.1:7447?rel=1",
+            "",
+        ] {
+            let r = check_endpoint_syntax(bad);
+            assert!(r.is_err(), "{bad:?} accepted");
+            assert!(r.unwrap_err().starts_with("bad endpoint"));
+        }
+        assert!(is_unspecified(
+            &parse_endpoint("quic/0.0.0.0:7447").unwrap()
+        ));
+        assert!(!is_unspecified(
+            &parse_endpoint("quic/127.0.0.1:7447").unwrap()
+        ));
     }
 
     #[test]
