@@ -10,7 +10,8 @@ use std::process::Command;
 
 /// The real-time flight services (SCHED_FIFO units).
 const SERVICES: [&str; 5] = ["haptic", "laser", "avoidance", "trajectory", "controller"];
-/// The WiFi link units (SCHED_OTHER, after the network is online).
+/// The WiFi link units (the limits for the SCHED_FIFO priority the link
+/// sets itself, after the network is online).
 const LINKS: [(&str, &str); 2] = [("gs-link", "ground"), ("uav-link", "vehicle")];
 /// The vehicle's supervisor in systemd mode.
 const SUPERVISOR: &str = "haptop-supervisor.service";
@@ -234,7 +235,8 @@ fn units_carry_the_real_time_contract_and_the_iceoryx2_settings() {
         prio[1..].iter().all(|(_, p)| *p < haptic),
         "haptic must be the highest priority: {prio:?}"
     );
-    // The links: not real time, after the network is online.
+    // The links: they set their own priority (the unit grants the limits),
+    // after the network is online.
     for (s, side) in LINKS {
         let u = std::fs::read_to_string(deploy().join(format!("haptop@{s}.service"))).unwrap();
         let one = |k: &str| {
@@ -248,10 +250,12 @@ fn units_carry_the_real_time_contract_and_the_iceoryx2_settings() {
         assert_eq!(one("User"), "haptop", "{s}");
         assert_eq!(one("After"), "network-online.target", "{s}");
         assert_eq!(one("Wants"), "network-online.target", "{s}");
-        assert!(one("Nice").parse::<i32>().unwrap() < 0, "{s}");
+        let want = ipc_types::service_by_name(s).unwrap().1.rt_priority;
+        assert_eq!(one("LimitRTPRIO"), want.to_string(), "{s}");
+        assert_eq!(one("LimitMEMLOCK"), "infinity", "{s}");
         assert!(
-            setting(&u, "CPUSchedulingPolicy").is_empty() && setting(&u, "CPUAffinity").is_empty(),
-            "{s}: the link is SCHED_OTHER, unpinned"
+            setting(&u, "CPUSchedulingPolicy").is_empty(),
+            "{s}: the link sets SCHED_FIFO itself, before Zenoh starts its threads"
         );
         let ms: u64 = one("WatchdogSec")
             .strip_suffix("ms")
