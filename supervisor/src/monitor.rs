@@ -21,6 +21,7 @@ use crate::launch::{self, Proc};
 use crate::spawn::failsafe::{self, Action, Failsafe};
 use crate::spawn::{log_event, newest, record, EventRecord};
 use anyhow::{bail, Context, Result};
+use haptop_runtime::log::{info, warn};
 use haptop_runtime::{now_ns, Pub, Sub};
 use ipc_types::*;
 use std::path::PathBuf;
@@ -64,6 +65,7 @@ struct Watched {
 }
 
 pub fn run(a: MonitorArgs) -> Result<ExitCode> {
+    haptop_runtime::log::init("haptop-monitor");
     let mut managed = [false; failsafe::N];
     let mut watched: Vec<Watched> = Vec::new();
     for name in &a.services {
@@ -117,10 +119,10 @@ pub fn run(a: MonitorArgs) -> Result<ExitCode> {
     };
     let _ = state_pub.publish(&mut state);
     let server = crate::control::Server::start(&crate::control::socket_path(&a.domain), &[])
-        .map_err(|err| eprintln!("haptop monitor: warning: no status socket: {err:#}"))
+        .map_err(|err| warn!("haptop monitor: warning: no status socket: {err:#}"))
         .ok();
     let mut notifier = haptop_runtime::notify::Notifier::from_env("haptop monitor", t0);
-    eprintln!(
+    info!(
         "haptop monitor: systemd mode in domain {:?}, watching {}",
         a.domain,
         a.services.join(", ")

@@ -19,6 +19,7 @@ pub mod failsafe;
 use crate::launch::{self, Proc};
 use crate::reference::{self, Reference};
 use anyhow::{bail, Context, Result};
+use haptop_runtime::log::{error, info, warn};
 use haptop_runtime::{now_ns, Pub, Sub};
 use ipc_types::*;
 use serde::Serialize;
@@ -165,6 +166,7 @@ fn domain_args(a: &SpawnArgs, side: Side) -> Vec<String> {
 /// Flies the scenario with every service as its own process. Returns the
 /// world's exit code (0 = the flight's checks passed).
 pub fn run(a: &SpawnArgs) -> Result<i32> {
+    haptop_runtime::log::init("haptop-supervisor");
     let domains: Vec<&str> = if a.vehicle_domain == a.ground_domain {
         vec![&a.vehicle_domain]
     } else {
@@ -181,7 +183,7 @@ pub fn run(a: &SpawnArgs) -> Result<i32> {
     // Whatever happened, leave nothing behind.
     for d in &domains {
         if let Err(e) = haptop_runtime::remove_all_resources(d) {
-            eprintln!("haptop: warning: cleaning iceoryx2 domain {d:?}: {e}");
+            warn!("haptop: warning: cleaning iceoryx2 domain {d:?}: {e}");
         }
     }
     result
@@ -331,7 +333,16 @@ pub(crate) fn log_event(r: &EventRecord) {
     if !r.detail.is_empty() {
         line += &format!(" ({})", r.detail);
     }
-    eprintln!("{line}");
+    // Journal fields: `journalctl SUPERVISOR_EVENT=hung SERVICE=avoidance`.
+    let (kind, service, mode) = (r.kind.as_str(), r.service.as_str(), r.mode.as_str());
+    match kind {
+        "intensity-exceeded" | "spawn-failed" | "start-timeout" => {
+            error!(supervisor_event = kind, service, mode, "{line}")
+        }
+        "exited" | "hung" | "stall" => warn!(supervisor_event = kind, service, mode, "{line}"),
+        "mode" if mode != "normal" => warn!(supervisor_event = kind, service, mode, "{line}"),
+        _ => info!(supervisor_event = kind, service, mode, "{line}"),
+    }
 }
 
 /// A process slot: how to (re)start it and its current child.
@@ -558,7 +569,7 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
     ) {
         Ok(s) => {
             if !a.quiet {
-                eprintln!(
+                info!(
                     "haptop: supervisor answers `haptop status`/`haptop restart` on {}",
                     s.path().display()
                 );
@@ -566,7 +577,7 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
             Some(s)
         }
         Err(err) => {
-            eprintln!("haptop: warning: no status/restart socket: {err:#}");
+            warn!("haptop: warning: no status/restart socket: {err:#}");
             None
         }
     };
@@ -734,7 +745,7 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
                             st.code().unwrap_or(2)
                         });
                     } else if world_code.is_none() {
-                        eprintln!(
+                        warn!(
                             "haptop: service {name} (pid {}) exited ({st}); see {}",
                             s.proc.pid(),
                             s.log
@@ -921,7 +932,7 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
                     // The dead process's iceoryx2 resources, so the new one
                     // can attach (its node creation would do it too).
                     if let Err(err) = haptop_runtime::cleanup_dead_nodes(&s.domain) {
-                        eprintln!("haptop: warning: cleaning dead nodes of {name}: {err}");
+                        warn!("haptop: warning: cleaning dead nodes of {name}: {err}");
                     }
                     match launch::spawn(&a.bin_dir, name, &s.args, s.log.as_deref()) {
                         Ok(p) => {
@@ -930,11 +941,11 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
                             s.restarts += 1;
                             pids.insert(name.to_string(), s.proc.pid());
                             let _ = write_pids(&pids);
-                            eprintln!("haptop: restarted {name} as pid {}", s.proc.pid());
+                            info!("haptop: restarted {name} as pid {}", s.proc.pid());
                         }
                         Err(err) => {
                             // Seen as an exit at the next check: backoff, intensity.
-                            eprintln!("haptop: restarting {name} failed: {err:#}");
+                            error!("haptop: restarting {name} failed: {err:#}");
                             let r = EventRecord {
                                 kind: "spawn-failed".into(),
                                 service: name.into(),
@@ -972,7 +983,7 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
         }
         if launch::interrupt::requested() {
             interrupted = true;
-            eprintln!("haptop: interrupted; stopping every service");
+            info!("haptop: interrupted; stopping every service");
             break;
         }
     }

@@ -430,6 +430,7 @@ fn config_schema() -> Schema<ControllerConfig> {
 }
 
 fn main() -> ExitCode {
+    use haptop_runtime::log::{error, info};
     let name = "controller";
     let dev = match split_device_args(std::env::args().skip(1)) {
         Ok(d) => d,
@@ -474,12 +475,13 @@ fn main() -> ExitCode {
         });
     }
     // service_main's steps with the MAVLink link added.
+    haptop_runtime::log::init("haptop-controller");
     let signed = dev.key.is_some() || args.config.is_some();
     let key = if signed {
         match mavlink_link::key::load_key(std::path::Path::new(&cfg.key_path)) {
             Ok(k) => Some(k),
             Err(e) => {
-                eprintln!("haptop-{name}: {e}");
+                error!("haptop-{name}: {e}");
                 return ExitCode::from(2);
             }
         }
@@ -487,17 +489,17 @@ fn main() -> ExitCode {
         None
     };
     let Some((_, spec)) = ipc_types::service_by_name(name) else {
-        eprintln!("haptop-{name}: not in ipc_types::SERVICES");
+        error!("haptop-{name}: not in ipc_types::SERVICES");
         return ExitCode::from(1);
     };
     if let Err(e) = haptop_runtime::shutdown::install() {
-        eprintln!("haptop-{name}: {e}");
+        error!("haptop-{name}: {e}");
         return ExitCode::from(1);
     }
     let node = match haptop_runtime::open_node(name, &args.domain) {
         Ok(n) => n,
         Err(e) => {
-            eprintln!("haptop-{name}: {e}");
+            error!("haptop-{name}: {e}");
             return ExitCode::from(1);
         }
     };
@@ -507,18 +509,18 @@ fn main() -> ExitCode {
     {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("haptop-{name}: {e}");
+            error!("haptop-{name}: {e}");
             return ExitCode::from(1);
         }
     };
-    eprintln!(
+    info!(
         "haptop-{name}: autopilot over MAVLink 2 on {device} ({})",
         if signed { "signed" } else { "unsigned" }
     );
     let r = haptop_runtime::run_periodic(spec, &node, |now| shell.cycle(now));
     if let Some(m) = shell.mav.as_ref() {
         let h = m.link.health(haptop_runtime::now_ns());
-        eprintln!(
+        info!(
             "haptop-{name}: stopped: {} targets sent, {} states, rx {:?}, {} port connects",
             m.sent,
             h.states,
@@ -530,7 +532,7 @@ fn main() -> ExitCode {
     match r {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("haptop-{name}: {e}");
+            error!("haptop-{name}: {e}");
             ExitCode::from(1)
         }
     }

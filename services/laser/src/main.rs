@@ -15,6 +15,7 @@
 //! over the file. `--print-config` prints the effective parameters.
 
 use haptop_config_schema::Schema;
+use haptop_runtime::log::{error, info, warn};
 use haptop_runtime::{
     health::LoopStats, ipc::Pub, now_ns, open_node, periodic::Tick, rt, shutdown, HEALTH_PERIOD_NS,
 };
@@ -209,33 +210,34 @@ fn main() -> ExitCode {
         eprintln!("haptop-laser: --device PATH (or --config FILE) is required\n\n{USAGE}");
         return ExitCode::from(2);
     }
+    haptop_runtime::log::init("haptop-laser");
     let device = PathBuf::from(&cfg.hokuyo_path);
     let Some((svc_index, spec)) = service_by_name("laser") else {
-        eprintln!("haptop-laser: no \"laser\" service in ipc_types::SERVICES");
+        error!("haptop-laser: no \"laser\" service in ipc_types::SERVICES");
         return ExitCode::FAILURE;
     };
     if let Err(e) = shutdown::install() {
-        eprintln!("haptop-laser: cannot install the signal handler: {e}");
+        error!("haptop-laser: cannot install the signal handler: {e}");
         return ExitCode::FAILURE;
     }
     let node = match open_node(spec.name, &args.domain) {
         Ok(n) => n,
         Err(e) => {
-            eprintln!("haptop-laser: iceoryx2 node: {e}");
+            error!("haptop-laser: iceoryx2 node: {e}");
             return ExitCode::FAILURE;
         }
     };
     let scans = match Pub::<LaserScan>::new(&node) {
         Ok(p) => p,
         Err(e) => {
-            eprintln!("haptop-laser: LaserScan publisher: {e}");
+            error!("haptop-laser: LaserScan publisher: {e}");
             return ExitCode::FAILURE;
         }
     };
     let health_pub = match Pub::<ServiceHealth>::new(&node) {
         Ok(p) => Some(p),
         Err(e) => {
-            eprintln!("haptop-laser: no health samples ({e}); flying on");
+            warn!("haptop-laser: no health samples ({e}); flying on");
             None
         }
     };
@@ -256,7 +258,7 @@ fn main() -> ExitCode {
         notifier: haptop_runtime::notify::Notifier::from_env("laser", start),
     };
     let mut driver = Driver::new(params);
-    eprintln!(
+    info!(
         "haptop-laser: driving {} on domain {}",
         device.display(),
         args.domain
@@ -270,7 +272,7 @@ fn main() -> ExitCode {
         &mut shell,
     );
     let c = driver.counters();
-    eprintln!(
+    info!(
         "haptop-laser: stopped: {} scans published, {} faults, {} reconnects, {} publish errors",
         c.scans_published,
         c.faults(),

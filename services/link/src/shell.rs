@@ -32,6 +32,7 @@ use crate::wire::{self, Header, MapMsg, WireBuf, MAX_WIRE_BYTES};
 use crate::zconfig::{self, LinkEndpoint, Side};
 use haptop_config_schema::ConfigError;
 use haptop_runtime::health::LoopStats;
+use haptop_runtime::log::{error, info, warn};
 use haptop_runtime::notify::Notifier;
 use haptop_runtime::periodic::Tick;
 use haptop_runtime::{checks, now_ns, open_node, shutdown, IpcNode, Pub, Sub, HEALTH_PERIOD_NS};
@@ -346,23 +347,24 @@ struct Setup {
 }
 
 fn run(bin: &str, setup: impl FnOnce() -> Result<Setup, String>) -> ExitCode {
-    // Zenoh's own log, only when asked for (RUST_LOG=zenoh=debug, …)
-    zenoh::try_init_log_from_env();
+    // journald under systemd, the terminal otherwise; Zenoh's own events at
+    // `warn` unless asked for (HAPTOP_LOG=info,zenoh=debug).
+    haptop_runtime::log::init(bin);
     let s = match setup() {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("{bin}: {e}");
+            error!("{bin}: {e}");
             return ExitCode::from(1);
         }
     };
     if let Err(e) = shutdown::install() {
-        eprintln!("{bin}: {e}");
+        error!("{bin}: {e}");
         return ExitCode::from(1);
     }
     let node = match open_node(s.name, &s.domain) {
         Ok(n) => n,
         Err(e) => {
-            eprintln!("{bin}: {e}");
+            error!("{bin}: {e}");
             return ExitCode::from(1);
         }
     };
@@ -371,7 +373,7 @@ fn run(bin: &str, setup: impl FnOnce() -> Result<Setup, String>) -> ExitCode {
     match r {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("{bin}: {e}");
+            error!("{bin}: {e}");
             ExitCode::from(1)
         }
     }
@@ -465,7 +467,7 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
         &ipc_types::SERVICES[s.service as usize],
     ));
     let mut health_pub = Pub::<ServiceHealth>::new(node)
-        .map_err(|err| eprintln!("{bin}: no health samples: {err}"))
+        .map_err(|err| warn!("{bin}: no health samples: {err}"))
         .ok();
     let link_pub = Pub::<LinkState>::new(node).map_err(e)?;
     let mut io: Box<dyn SideIo> = match s.side {
@@ -558,7 +560,7 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
         link_state: LinkState::zeroed(),
         send_errors: 0,
     };
-    eprintln!(
+    info!(
         "{bin}: {} {} (vehicle {}, domain {:?}, session {session_id:016x})",
         match s.side {
             Side::Ground => "connecting to",
@@ -639,7 +641,7 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
         let _ = p.publish(&mut health);
     }
     let (rx, lost, replay, stale, malformed, setpoints) = core.monitor.counters();
-    eprintln!(
+    info!(
         "{bin}: stopping: received {rx}, lost {lost}, refused {replay} replayed / {stale} stale / {malformed} malformed, setpoints {setpoints}, rx ring overwrites {}, send errors {}",
         ring.overwritten(),
         core.send_errors
@@ -694,7 +696,7 @@ fn report_links(bin: &str, session: &zenoh::Session, last: &mut String) {
         parts.join("; ")
     };
     if *last != now {
-        eprintln!("{bin}: links: {now}");
+        info!("{bin}: links: {now}");
         *last = now;
     }
 }

@@ -112,6 +112,7 @@ impl RecordArgs {
 
 /// Runs a recording in the foreground; prints the per-channel counts.
 pub fn record_main(a: &RecordArgs) -> ExitCode {
+    haptop_runtime::log::init("haptop-recorder");
     let run = a.options().and_then(|o| crate::record::run(&o));
     match run {
         Ok(rep) => {
@@ -119,7 +120,7 @@ pub fn record_main(a: &RecordArgs) -> ExitCode {
             ExitCode::SUCCESS
         }
         Err(e) => {
-            eprintln!("haptop-recorder: error: {e}");
+            haptop_runtime::log::error!("haptop-recorder: error: {e}");
             ExitCode::from(2)
         }
     }

@@ -20,6 +20,7 @@
 
 use crate::schema::JsonRecord;
 use crate::sink::{Sink, SinkOptions};
+use haptop_runtime::log::{info, warn};
 use haptop_runtime::{now_ns, shutdown, IpcNode, Sub};
 use ipc_types::*;
 use serde_json::json;
@@ -111,13 +112,13 @@ impl<T: JsonRecord> TopicPoller for Poller<T> {
         match Sub::<T>::new(node) {
             Ok(s) => {
                 if self.reported && !quiet {
-                    eprintln!("haptop-recorder: {}: subscribed", T::TOPIC.name);
+                    info!("haptop-recorder: {}: subscribed", T::TOPIC.name);
                 }
                 self.sub = Some(s);
             }
             Err(e) => {
                 if !self.reported {
-                    eprintln!("haptop-recorder: {e}; not recorded, retrying every second");
+                    warn!("haptop-recorder: {e}; not recorded, retrying every second");
                     self.reported = true;
                 }
                 self.next_try_ns = now + 1_000_000_000;
@@ -230,7 +231,7 @@ pub fn run(opts: &RecordOptions) -> Result<RecordReport, String> {
     sink.set_info("subscribed_topics", json!(n_open));
     let index = sink.out_dir().join(crate::sink::INDEX_FILE);
     if !opts.quiet {
-        eprintln!(
+        info!(
             "haptop-recorder: domain {:?}: {n_open}/{} topics subscribed, polling at {} Hz; writing {}",
             opts.domain,
             pollers.len(),
@@ -240,7 +241,7 @@ pub fn run(opts: &RecordOptions) -> Result<RecordReport, String> {
         // what the QoS allows: a topic loses samples when two polls are
         // further apart than its subscriber buffer lasts at its rate
         for t in ALL_TOPICS {
-            eprintln!(
+            info!(
                 "haptop-recorder:   {:<38} subscriber buffer {:>2}: lossless at 1 kHz while polls are < {:>2} ms apart",
                 t.name, t.buffer, t.buffer
             );

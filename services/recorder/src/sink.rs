@@ -17,6 +17,7 @@
 //!   metadata and attachments.
 
 use crate::schema;
+use haptop_runtime::log::warn;
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, WriteOptions, Writer};
 use serde_json::{json, Value};
@@ -438,7 +439,7 @@ impl Sink {
     /// A write error: the file is closed as well as it can be, a new one
     /// is tried in 1 s.
     fn fail(&mut self, msg: String, now_ns: u64) {
-        eprintln!("haptop-recorder: {msg}");
+        warn!("haptop-recorder: {msg}");
         if let Some(mut f) = self.file.take() {
             let _ = f.writer.finish();
             let idx = self.files.len() - 1;
@@ -457,7 +458,7 @@ impl Sink {
             Ok(()) => true,
             Err(e) => {
                 self.retry_open_ns = now_ns + 1_000_000_000;
-                eprintln!("haptop-recorder: {e}; retrying in 1 s");
+                warn!("haptop-recorder: {e}; retrying in 1 s");
                 false
             }
         }
@@ -479,7 +480,7 @@ impl Sink {
             }
             Err(e) => {
                 let msg = format!("{}: finishing failed: {e}", f.path.display());
-                eprintln!("haptop-recorder: {msg}");
+                warn!("haptop-recorder: {msg}");
                 self.files[idx].error = Some(msg);
             }
         }

@@ -10,6 +10,7 @@
 //! the setup fails, 2 on a usage error.
 
 use crate::ipc::IpcNode;
+use crate::log::{error, info};
 use crate::service_loop::{run_periodic, CycleResult};
 use crate::shutdown;
 use haptop_config_schema::Schema;
@@ -144,28 +145,35 @@ pub fn run_service<S: ServiceShell>(
     domain: &str,
     build: impl FnOnce(&IpcNode) -> Result<S, String>,
 ) -> ExitCode {
+    crate::log::init(&format!("haptop-{name}"));
     let Some((_, spec)) = service_by_name(name) else {
-        eprintln!("haptop-{name}: not in ipc_types::SERVICES");
+        error!(service = name, "haptop-{name}: not in ipc_types::SERVICES");
         return ExitCode::from(1);
     };
     if let Err(e) = shutdown::install() {
-        eprintln!("haptop-{name}: {e}");
+        error!(service = name, "haptop-{name}: {e}");
         return ExitCode::from(1);
     }
     let node = match crate::open_node(name, domain) {
         Ok(n) => n,
         Err(e) => {
-            eprintln!("haptop-{name}: {e}");
+            error!(service = name, "haptop-{name}: {e}");
             return ExitCode::from(1);
         }
     };
     let mut shell = match build(&node) {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("haptop-{name}: {e}");
+            error!(service = name, "haptop-{name}: {e}");
             return ExitCode::from(1);
         }
     };
+    info!(
+        service = name,
+        pid = std::process::id(),
+        domain,
+        "haptop-{name}: started"
+    );
     if shutdown::shutdown_requested() {
         return ExitCode::SUCCESS; // stopped during setup
     }
@@ -174,7 +182,7 @@ pub fn run_service<S: ServiceShell>(
     match r {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("haptop-{name}: {e}");
+            error!(service = name, "haptop-{name}: {e}");
             ExitCode::from(1)
         }
     }

@@ -15,6 +15,7 @@
 //! - [`config`]: its parameters from the host file (`--config FILE`).
 //! - [`notify`]: systemd `READY=1` / allocation-free `WATCHDOG=1`.
 //! - [`checks`]: plausibility checks of input samples.
+//! - [`log`]: `tracing` to journald under systemd, to the terminal otherwise.
 //!
 //! Nothing on the per-cycle path allocates, locks, formats or blocks (other
 //! than the loop's own sleep and non-blocking IPC); see the README and
@@ -27,6 +28,7 @@ pub mod config;
 pub mod health;
 pub mod histogram;
 pub mod ipc;
+pub mod log;
 pub mod notify;
 pub mod periodic;
 pub mod rt;

@@ -83,7 +83,7 @@ impl Notifier {
         let mut n = Self::disabled();
         match sd_notify::notify(&[sd_notify::NotifyState::Ready]) {
             Ok(()) => n.ready_sent = true,
-            Err(e) => eprintln!("{name}: sd_notify READY=1 to {addr:?} failed: {e}"),
+            Err(e) => crate::log::warn!("{name}: sd_notify READY=1 to {addr:?} failed: {e}"),
         }
         let usec = std::env::var("WATCHDOG_USEC").ok();
         let pid = std::env::var("WATCHDOG_PID").ok();
@@ -98,7 +98,7 @@ impl Notifier {
                 // First ping right away: systemd's timer runs since exec.
                 n.next_ns = now_ns;
             }
-            Err(e) => eprintln!("{name}: watchdog socket {addr:?}: {e}; no WATCHDOG=1"),
+            Err(e) => crate::log::warn!("{name}: watchdog socket {addr:?}: {e}; no WATCHDOG=1"),
         }
         n
     }

@@ -137,7 +137,7 @@ fn last_errno() -> i32 {
 }
 
 fn warn(status: &mut RtStatus, msg: String) {
-    eprintln!("{msg}");
+    crate::log::warn!("{msg}");
     status.warnings.push(msg);
 }
 
@@ -194,7 +194,7 @@ pub fn apply(s: &RtSettings) -> RtStatus {
     let mut st = RtStatus::default();
     let name = s.name;
     if no_rt_requested() {
-        eprintln!("{name}: {NO_RT_ENV}=1: SCHED_FIFO and CPU pinning skipped");
+        crate::log::warn!("{name}: {NO_RT_ENV}=1: SCHED_FIFO and CPU pinning skipped");
     }
 
     if s.priority > 0 {

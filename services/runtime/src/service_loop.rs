@@ -93,7 +93,7 @@ impl ServiceLoop {
         let health_pub = match Pub::<ServiceHealth>::new(node) {
             Ok(p) => Some(p),
             Err(e) => {
-                eprintln!("{}: no health samples: {e}", spec.name);
+                crate::log::warn!("{}: no health samples: {e}", spec.name);
                 None
             }
         };
