@@ -168,12 +168,7 @@ pub fn run_service<S: ServiceShell>(
             return ExitCode::from(1);
         }
     };
-    info!(
-        service = name,
-        pid = std::process::id(),
-        domain,
-        "haptop-{name}: started"
-    );
+    info!(service = name, domain, "haptop-{name}: started");
     if shutdown::shutdown_requested() {
         return ExitCode::SUCCESS; // stopped during setup
     }

@@ -11,11 +11,13 @@
 //!   the level (error 3, warn 4, info 5, debug 6, trace 7), the
 //!   `SYSLOG_IDENTIFIER` of the process (`haptop-laser`, `haptop-monitor`,
 //!   …), and every structured field of the event as a journal field
-//!   (`SERVICE=avoidance`, `PID=…`), so `journalctl -u 'haptop@*' -p warning`
+//!   (`SERVICE=avoidance`, `DOMAIN=…`), so `journalctl -u 'haptop@*' -p warning`
 //!   or `journalctl SERVICE=avoidance` finds them.
 //! - **the terminal** otherwise: one line per event, `TIME LEVEL message
 //!   fields`, without colour unless stderr is a terminal. In `haptop sim`
 //!   each service's stderr is its log file in the run directory.
+//!
+//! iceoryx2's own log joins the same sink (target `iceoryx2`).
 //!
 //! `HAPTOP_LOG` (an `EnvFilter` directive, e.g. `debug` or
 //! `info,zenoh=debug`) sets what is kept; the default is `info` for haptop and
@@ -44,7 +46,8 @@ pub const LOG_ENV: &str = "HAPTOP_LOG";
 /// The environment variable that forces the sink (`stderr` or `journald`).
 pub const LOG_TARGET_ENV: &str = "HAPTOP_LOG_TARGET";
 /// The default filter: `info`, the networking libraries at `warn`.
-pub const DEFAULT_FILTER: &str = "info,zenoh=warn,quinn=warn,rustls=warn,tokio=warn,mio=warn";
+pub const DEFAULT_FILTER: &str =
+    "info,iceoryx2=warn,zenoh=warn,quinn=warn,rustls=warn,tokio=warn,mio=warn";
 
 /// Where the events of this process go.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -56,6 +59,30 @@ pub enum Sink {
 }
 
 static SINK: OnceLock<Sink> = OnceLock::new();
+
+/// iceoryx2's own log (node cleanup, config, port errors) as `tracing`
+/// events with the target `iceoryx2`, so it reaches the same sink.
+struct Iceoryx2ToTracing;
+
+impl iceoryx2_log::Log for Iceoryx2ToTracing {
+    fn log(
+        &self,
+        level: iceoryx2_log::LogLevel,
+        origin: std::fmt::Arguments,
+        message: std::fmt::Arguments,
+    ) {
+        use iceoryx2_log::LogLevel as L;
+        match level {
+            L::Trace => trace!(target: "iceoryx2", origin = %origin, "{message}"),
+            L::Debug => debug!(target: "iceoryx2", origin = %origin, "{message}"),
+            L::Info => info!(target: "iceoryx2", origin = %origin, "{message}"),
+            L::Warn => warn!(target: "iceoryx2", origin = %origin, "{message}"),
+            L::Error | L::Fatal => error!(target: "iceoryx2", origin = %origin, "{message}"),
+        }
+    }
+}
+
+static ICEORYX2_LOGGER: Iceoryx2ToTracing = Iceoryx2ToTracing;
 
 /// The sink [`init`] chose, if it ran.
 pub fn sink() -> Option<Sink> {
@@ -125,7 +152,11 @@ pub fn init(ident: &str) -> Sink {
     };
     let journal = if want == Sink::Journald {
         match tracing_journald::layer() {
-            Ok(l) => Some(l.with_syslog_identifier(ident.to_string())),
+            Ok(l) => Some(
+                l.with_syslog_identifier(ident.to_string())
+                    // `SERVICE=avoidance`, not tracing-journald's `F_SERVICE`.
+                    .with_field_prefix(None),
+            ),
             Err(e) => {
                 notes.push(format!("journald unreachable ({e}); logging to stderr"));
                 want = Sink::Stderr;
@@ -151,6 +182,9 @@ pub fn init(ident: &str) -> Sink {
             .try_init(),
     };
     let chosen = *SINK.get_or_init(|| want);
+    // Only before iceoryx2's first log call (a no-op after it): `init`
+    // comes first in every main.
+    iceoryx2_log::set_logger(&ICEORYX2_LOGGER);
     if result.is_ok() {
         for n in notes {
             warn!("{ident}: {n}");
