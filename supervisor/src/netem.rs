@@ -201,6 +201,10 @@ pub struct DirStats {
     pub lost: u64,
     pub partitioned: u64,
     pub forwarded: u64,
+    /// UDP payload bytes received (what the link offers the WiFi).
+    pub received_bytes: u64,
+    /// The largest UDP payload seen \[B\].
+    pub max_datagram_bytes: u64,
 }
 
 /// A partition as it happened \[CLOCK_MONOTONIC ns\] (`end_ns` 0 = still on).
@@ -221,6 +225,8 @@ struct Report<'a> {
     down: DirStats,
     partitions: &'a [PartitionRecord],
     clients: usize,
+    /// Since the proxy started \[s\] (rates: `received_bytes / elapsed_s`).
+    elapsed_s: f64,
 }
 
 /// The proxy's seeded generator (loss and jitter draws).
@@ -325,6 +331,7 @@ pub fn run(a: &NetemArgs) -> Result<()> {
                 down: stats[1],
                 partitions: parts,
                 clients: n,
+                elapsed_s: haptop_runtime::now_ns().saturating_sub(t0) as f64 * 1e-9,
             };
             let tmp = p.with_extension("tmp");
             let text = serde_json::to_string_pretty(&r).unwrap_or_default() + "\n";
@@ -427,6 +434,8 @@ pub fn run(a: &NetemArgs) -> Result<()> {
                 };
                 let d = usize::from(!up);
                 stats[d].received += 1;
+                stats[d].received_bytes += len as u64;
+                stats[d].max_datagram_bytes = stats[d].max_datagram_bytes.max(len as u64);
                 if cut {
                     stats[d].partitioned += 1;
                     continue;

@@ -647,11 +647,12 @@ mod tests {
         let (_, _, st) = w.outputs();
         let f0 = norm(st.f_err_n);
         assert!(f0 > 1.0);
-        // x_d and x stop arriving (60 ms > 50 ms); the device keeps going
+        // x_d and x stop arriving (older than FEEDBACK_MAX_AGE_NS); the
+        // device keeps going
         let mut f_last = f0;
         let mut tk = t;
         for k in 1..=2_000u64 {
-            tk = t + 60_000_000 + k * P_NS;
+            tk = t + FEEDBACK_MAX_AGE_NS + 10_000_000 + k * P_NS;
             w.device(tk, q);
             let r = sh.cycle(tk);
             assert_ne!(
@@ -682,8 +683,8 @@ mod tests {
         assert_eq!(sh.cycle(t0).fault_bits, 0);
         let (_, _, st) = w.outputs();
         assert!(st.n_segments > 0, "no wall rendered");
-        // the map is now 80 ms old (limit 75 ms): nothing rendered
-        let t1 = t0 + 80_000_000;
+        // the map is now older than its limit: nothing rendered
+        let t1 = t0 + OBSTACLE_MAP_MAX_AGE_NS + 5_000_000;
         w.all_fresh(t1, [0.0; 3], X0, X0);
         assert_eq!(sh.cycle(t1).fault_bits, fault::LASER_STALE);
         let (_, _, st) = w.outputs();

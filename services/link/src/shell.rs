@@ -353,7 +353,9 @@ fn run(bin: &str, setup: impl FnOnce() -> Result<Setup, String>) -> ExitCode {
     let s = match setup() {
         Ok(s) => s,
         Err(e) => {
-            error!("{bin}: {e}");
+            // A refused configuration: one plain line, like the
+            // `file:line:col` errors (systemd files it in the journal).
+            eprintln!("{bin}: {e}");
             return ExitCode::from(1);
         }
     };
