@@ -1,6 +1,6 @@
 //! systemd notification of every `Type=notify` unit: each flight service,
-//! both link binaries and the supervisor in systemd mode (`haptop
-//! monitor`), started the way systemd starts the unit (`NOTIFY_SOCKET`,
+//! both link binaries, the flight recorder and the supervisor in systemd
+//! mode (`haptop monitor`), started the way systemd starts the unit (`NOTIFY_SOCKET`,
 //! `WATCHDOG_USEC`), sends `READY=1` and then `WATCHDOG=1` at half the
 //! watchdog interval, and stops cleanly on SIGTERM.
 
@@ -244,6 +244,24 @@ fn the_systemd_mode_supervisor_sends_ready_then_periodic_watchdog() {
         None,
     );
     ready_then_periodic_watchdog("haptop monitor", run);
+}
+
+/// The flight recorder (`haptop@recorder.service`): READY=1 once it polls,
+/// WATCHDOG=1 from its poll loop, a clean stop on SIGTERM.
+#[test]
+fn the_recorder_sends_ready_then_periodic_watchdog() {
+    let _l = flight_lock();
+    let _f = file_flight_lock();
+    let out = std::env::temp_dir().join(format!("haptop-notify-rec-{}", std::process::id()));
+    let run = Run::start_exe(
+        "recorder",
+        "haptop-recorder",
+        &[],
+        &["--out", out.to_str().unwrap(), "--quiet"],
+        None,
+    );
+    ready_then_periodic_watchdog("haptop-recorder", run);
+    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]

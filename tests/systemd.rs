@@ -16,11 +16,12 @@ const LINKS: [(&str, &str); 2] = [("gs-link", "ground"), ("uav-link", "vehicle")
 /// The vehicle's supervisor in systemd mode.
 const SUPERVISOR: &str = "haptop-supervisor.service";
 /// Every unit of each host, as `haptop config units --profile` writes them.
-const VEHICLE_UNITS: [&str; 6] = [
+const VEHICLE_UNITS: [&str; 7] = [
     "haptop-supervisor.service",
     "haptop@avoidance.service",
     "haptop@controller.service",
     "haptop@laser.service",
+    "haptop@recorder.service",
     "haptop@trajectory.service",
     "haptop@uav-link.service",
 ];
@@ -307,6 +308,23 @@ fn units_carry_the_real_time_contract_and_the_iceoryx2_settings() {
     );
     let laser = std::fs::read_to_string(deploy().join("haptop@laser.service")).unwrap();
     assert!(laser.contains("--device /dev/hokuyo"), "{laser}");
+    // The recorder: the non-real-time unit (Nice=, no SCHED_FIFO).
+    let u = std::fs::read_to_string(deploy().join("haptop@recorder.service")).unwrap();
+    let one = |k: &str| {
+        let v = setting(&u, k);
+        assert_eq!(v.len(), 1, "recorder: {k}= {v:?}");
+        v[0].clone()
+    };
+    assert_eq!(one("Type"), "notify");
+    assert_eq!(one("Restart"), "on-failure");
+    assert_eq!(one("User"), "haptop");
+    assert_eq!(one("RemoveIPC"), "no");
+    assert!(one("Nice").parse::<i32>().unwrap() > 0);
+    assert!(setting(&u, "CPUSchedulingPolicy").is_empty() && setting(&u, "LimitRTPRIO").is_empty());
+    assert!(one("ExecStart").starts_with(
+        "/usr/local/bin/haptop-recorder --domain ${HAPTOP_DOMAIN} --out /var/lib/haptop/recordings"
+    ));
+    assert_eq!(one("WantedBy"), "haptop-vehicle.target");
     let rules = std::fs::read_to_string(deploy().join("99-haptop.rules")).unwrap();
     assert!(rules.contains("SYMLINK+=\"hokuyo\"") && rules.contains("SYMLINK+=\"autopilot\""));
 }
