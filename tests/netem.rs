@@ -97,6 +97,29 @@ fn netem_loses_delays_and_partitions_as_asked() {
         .expect("haptop netem");
     let pid = proxy.id();
     std::thread::sleep(Duration::from_millis(300));
+    // The proxy stands for the WiFi: SCHED_FIFO above every haptop loop,
+    // so a busy host does not add delay the impairment did not ask for.
+    // SAFETY: plain syscalls on the child's pid.
+    let (policy, prio) = unsafe {
+        let mut p = libc::sched_param { sched_priority: 0 };
+        (
+            libc::sched_getscheduler(pid as i32),
+            if libc::sched_getparam(pid as i32, &mut p) == 0 {
+                p.sched_priority
+            } else {
+                -1
+            },
+        )
+    };
+    // (root may set SCHED_FIFO; anyone else gets the proxy's warning)
+    // SAFETY: geteuid has no preconditions.
+    if std::env::var("HAPTOP_NO_RT").is_err() && unsafe { libc::geteuid() } == 0 {
+        assert_eq!(
+            (policy, prio),
+            (libc::SCHED_FIFO, 90),
+            "the proxy is not SCHED_FIFO 90"
+        );
+    }
     let c = UdpSocket::bind("127.0.0.1:0").unwrap();
     c.connect(("127.0.0.1", port)).unwrap();
     c.set_nonblocking(true).unwrap();

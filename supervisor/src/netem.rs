@@ -52,7 +52,19 @@ pub struct NetemArgs {
     /// Seed of the loss and jitter draws.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// SCHED_FIFO priority of the proxy [1..=99; 0 = SCHED_OTHER]. The
+    /// proxy stands for the WiFi, which the hosts' CPUs do not delay: by
+    /// default it runs above every haptop loop, so a busy CPU adds no delay
+    /// the impairment did not ask for (it sleeps in ppoll between
+    /// datagrams and uses well under 1 % of a core).
+    #[arg(long, default_value_t = NETEM_RT_PRIORITY,
+          value_parser = clap::value_parser!(u8).range(0..=99))]
+    pub rt_priority: u8,
 }
+
+/// Default SCHED_FIFO priority of the proxy: above every haptop loop
+/// (`ipc_types::SERVICES`), below the kernel's own threads at 99.
+pub const NETEM_RT_PRIORITY: u8 = 90;
 
 /// How each direction is impaired.
 #[derive(clap::Args, Debug, Clone, Copy, PartialEq, Serialize)]
@@ -292,6 +304,21 @@ impl Ord for Pending {
 pub fn run(a: &NetemArgs) -> Result<()> {
     a.impair.validate()?;
     install_signals();
+    haptop_runtime::log::init("haptop-netem");
+    // Before the sockets exist: nothing else runs yet. A refused step is
+    // warned about (and recorded) by rt::apply, never fatal.
+    let prio = if haptop_runtime::rt::no_rt_requested() {
+        0
+    } else {
+        a.rt_priority
+    };
+    let _rt = haptop_runtime::rt::apply(&haptop_runtime::RtSettings {
+        name: "netem",
+        priority: prio,
+        cpu: None,
+        lock_memory: prio > 0,
+        prefault_stack_bytes: 0,
+    });
     let listen = UdpSocket::bind(a.listen).with_context(|| format!("binding {}", a.listen))?;
     listen.set_nonblocking(true)?;
     let bind_any: SocketAddr = if a.forward.is_ipv4() {
@@ -389,10 +416,22 @@ pub fn run(a: &NetemArgs) -> Result<()> {
             .map(|p| p.0.due_ns.saturating_sub(now))
             .unwrap_or(100_000_000)
             .min(100_000_000);
-        // Millisecond poll granularity: wake at the due time rounded up.
-        let timeout_ms = wait_ns.div_ceil(1_000_000) as libc::c_int;
-        // SAFETY: fds is a valid array of pollfd of the given length.
-        let n = unsafe { libc::poll(fds.as_mut_ptr(), fds.len() as libc::nfds_t, timeout_ms) };
+        // Nanosecond timeout (ppoll): a datagram leaves at its due time,
+        // not up to a millisecond later.
+        let ts = libc::timespec {
+            tv_sec: (wait_ns / 1_000_000_000) as libc::time_t,
+            tv_nsec: (wait_ns % 1_000_000_000) as libc::c_long,
+        };
+        // SAFETY: fds is a valid array of pollfd of the given length; ts
+        // outlives the call; no signal mask is changed (null).
+        let n = unsafe {
+            libc::ppoll(
+                fds.as_mut_ptr(),
+                fds.len() as libc::nfds_t,
+                &ts,
+                std::ptr::null(),
+            )
+        };
         if n <= 0 {
             if now >= next_report {
                 write_report(&stats, &partitions, clients.len());
