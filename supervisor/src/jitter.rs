@@ -564,6 +564,7 @@ pub fn run(a: JitterArgs) -> Result<ExitCode> {
         quiet: true,
         adopt: false,
         link: Default::default(),
+        record: false,
     });
     stop_load(load);
     let code = r?;

@@ -84,6 +84,11 @@ enum Cmd {
         /// set in OUT/keys].
         #[arg(long)]
         keys: Option<PathBuf>,
+        /// Record every topic of the vehicle domain to MCAP in
+        /// OUT/recording/ with the flight recorder (`haptop plot
+        /// OUT/recording` redraws the figures from it).
+        #[arg(long)]
+        record: bool,
     },
     /// Serve an emulated device (the Hokuyo or the autopilot) on a
     /// pseudo-terminal for bench tests of any client.
@@ -159,6 +164,8 @@ enum Cmd {
         link_impair: Option<String>,
         #[arg(long)]
         link_partition: Vec<String>,
+        #[arg(long)]
+        record: bool,
     },
 }
 
@@ -188,6 +195,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             link_impair,
             link_partition,
             keys,
+            record,
         } => {
             if list {
                 for n in Scenario::builtin_names() {
@@ -203,6 +211,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
             };
             let s = Scenario::load(&name).map_err(|e| anyhow::anyhow!("{e}"))?;
             if in_process {
+                if record {
+                    bail!("--record records the processes' topics: fly without --in-process");
+                }
                 sim_in_process(s, &out, quiet)
             } else {
                 if let Some(i) = &link_impair {
@@ -219,7 +230,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 if link_args.proxied() && vehicle == ground {
                     bail!("--link-impair/--link-partition need two domains joined by the link");
                 }
-                sim_multi_process(&name, &s, &out, quiet, &vehicle, &ground, &link_args)
+                sim_multi_process(
+                    &name, &s, &out, quiet, &vehicle, &ground, &link_args, record,
+                )
             }
         }
         Cmd::Emulate(a) => emulate::run(a),
@@ -257,6 +270,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             keys,
             link_impair,
             link_partition,
+            record,
         } => {
             let code = spawn::run(&spawn::SpawnArgs {
                 scenario,
@@ -271,6 +285,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     impair: link_impair,
                     partitions: link_partition,
                 },
+                record,
             })?;
             Ok(ExitCode::from(code.clamp(0, 255) as u8))
         }
@@ -314,6 +329,7 @@ fn flight_domains(
 
 /// Flies a scenario with the supervisor and every service as separate OS
 /// processes, in real time.
+#[allow(clippy::too_many_arguments)]
 fn sim_multi_process(
     name: &str,
     s: &Scenario,
@@ -322,8 +338,12 @@ fn sim_multi_process(
     vehicle_domain: &str,
     ground_domain: &str,
     link: &linkup::LinkArgs,
+    record: bool,
 ) -> Result<ExitCode> {
     let mut needed = vec!["sim"];
+    if record {
+        needed.push("recorder");
+    }
     let split = vehicle_domain != ground_domain;
     needed.extend(
         spawn::FLIGHT_SERVICES
@@ -371,6 +391,9 @@ fn sim_multi_process(
         .args(link.to_cli());
     if quiet {
         cmd.arg("--quiet");
+    }
+    if record {
+        cmd.arg("--record");
     }
     launch::interrupt::install();
     let (status, forwarded) = launch::supervise_supervisor(&mut cmd, out, quiet)?;

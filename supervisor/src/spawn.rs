@@ -41,7 +41,13 @@ pub struct SpawnArgs {
     pub adopt: bool,
     /// The WiFi link between the two domains (used when they differ).
     pub link: crate::linkup::LinkArgs,
+    /// Run the flight recorder on the vehicle domain (`OUT/recording/`).
+    pub record: bool,
 }
+
+/// How long the recorder may take to write its last chunk, summary and
+/// index after SIGTERM.
+const RECORDER_GRACE: Duration = Duration::from_secs(10);
 
 /// The flight services, in start order (the world first: it publishes the
 /// device and vehicle state the others wait for; the two ends of the link
@@ -544,6 +550,37 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
     if let Some(pid) = link_plan.as_ref().and_then(|p| p.netem_pid()) {
         pids.insert("netem".into(), pid);
     }
+    // The flight recorder (`--record`): not a flight service either (not
+    // supervised, not restarted); it is stopped with the flight. An adopted
+    // flight keeps the recorder its first supervisor started.
+    let mut recorder: Option<Proc> = None;
+    if a.record {
+        let old = std::fs::read_to_string(a.out.join("pids.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<BTreeMap<String, u32>>(&t).ok())
+            .and_then(|m| m.get("recorder").copied());
+        recorder = match (a.adopt, old) {
+            (true, Some(pid)) => Proc::adopt("recorder", pid),
+            _ => {
+                let dir = a.out.join("recording");
+                let _ = std::fs::remove_dir_all(&dir);
+                let args: Vec<String> = vec![
+                    "--domain".into(),
+                    a.vehicle_domain.clone(),
+                    "--out".into(),
+                    dir.display().to_string(),
+                    "--quiet".into(),
+                    "--meta".into(),
+                    format!("scenario={}", a.scenario),
+                ];
+                let log = a.out.join("logs").join("recorder.log");
+                Some(launch::spawn(&a.bin_dir, "recorder", &args, Some(&log))?)
+            }
+        };
+        if let Some(r) = &recorder {
+            pids.insert("recorder".into(), r.pid());
+        }
+    }
     let write_pids = |pids: &BTreeMap<String, u32>| -> Result<()> {
         std::fs::write(
             a.out.join("pids.json"),
@@ -1042,6 +1079,13 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
     if let Some(mut p) = link_plan.take() {
         p.stop();
         write_link(&a.out, &last_link)?;
+    }
+    if let Some(r) = recorder.take() {
+        // SIGTERM: the recorder writes its last chunk and its index.
+        let st = launch::stop_all(&mut [r], RECORDER_GRACE);
+        if !st.iter().all(|(_, s)| s.is_some_and(|s| s.success())) {
+            warn!("haptop: the recorder did not finish cleanly ({st:?}); see logs/recorder.log");
+        }
     }
     if interrupted {
         return Ok(130);
