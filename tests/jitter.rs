@@ -12,8 +12,10 @@ use haptop_e2e::*;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-/// Length of the run \[s\] (simulated = wall: the loops are real time).
-const DURATION_S: f64 = 6.0;
+/// Length of the run \[s\] (simulated = wall: the loops are real time):
+/// 20 000 haptic cycles, so the p99.9 is the 20th-worst wake-up, not the
+/// 6th, and one host stall does not decide it.
+const DURATION_S: f64 = 20.0;
 /// The bound on the haptic loop's p99.9 over cyclictest's \[1\].
 const MAX_HAPTIC_P999_VS_CYCLICTEST: f64 = 2.0;
 
