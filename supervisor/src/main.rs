@@ -375,7 +375,13 @@ fn sim_multi_process(
             out.join("logs").display()
         );
     }
-    let exe = std::env::current_exe().context("locating haptop")?;
+    // The supervisor is the `haptop` next to the service binaries: building
+    // them (`cargo build --workspace --bins`) may have replaced this very
+    // executable, and a replaced one has no path any more.
+    let exe = match bin_dir.join("haptop") {
+        p if p.is_file() => p,
+        _ => std::env::current_exe().context("locating haptop")?,
+    };
     let mut cmd = std::process::Command::new(exe);
     cmd.arg("supervise")
         .arg("--scenario")
