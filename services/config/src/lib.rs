@@ -548,20 +548,14 @@ RemoveIPC=no
 PrivateTmp=no
 # Real time: SCHED_FIFO at the contract's priority, pinned; the service's
 # own RT setup (mlockall, stack prefault) needs the limits.
-CPUSchedulingPolicy=fifo
-CPUSchedulingPriority={prio}
-CPUSchedulingResetOnFork=yes
-CPUAffinity={cpu}
-LimitRTPRIO={prio}
-LimitRTTIME=infinity
-LimitMEMLOCK=infinity
-
+{rt}
 [Install]
 WantedBy=haptop-{side}.target
 ",
         period = l.period_us,
         prio = l.rt_priority,
         cpu = l.cpu,
+        rt = rt_settings(l.rt_priority, l.cpu),
         wd = l.watchdog_ms,
         domain = domain_of(cfg, side),
     );
@@ -731,20 +725,30 @@ RuntimeDirectory=haptop
 RuntimeDirectoryMode=0755
 RuntimeDirectoryPreserve=restart
 # Real time, pinned: see the header.
-CPUSchedulingPolicy=fifo
+{rt}
+[Install]
+WantedBy=haptop-vehicle.target
+",
+        wd = supervisor_watchdog_ms(),
+        rt = rt_settings(prio, cpu),
+        domain = cfg.domains.vehicle_prefix,
+        services = watched.join(","),
+    )
+}
+
+/// The `[Service]` lines of a SCHED_FIFO unit at `prio`, pinned to `cpu`,
+/// with the limits the process's own RT setup (mlockall) needs: one text
+/// for the flight services and the supervisor.
+fn rt_settings(prio: impl std::fmt::Display, cpu: impl std::fmt::Display) -> String {
+    format!(
+        "CPUSchedulingPolicy=fifo
 CPUSchedulingPriority={prio}
 CPUSchedulingResetOnFork=yes
 CPUAffinity={cpu}
 LimitRTPRIO={prio}
 LimitRTTIME=infinity
 LimitMEMLOCK=infinity
-
-[Install]
-WantedBy=haptop-vehicle.target
-",
-        wd = supervisor_watchdog_ms(),
-        domain = cfg.domains.vehicle_prefix,
-        services = watched.join(","),
+"
     )
 }
 
