@@ -144,10 +144,11 @@ pub struct HapticState {
 /// One Hokuyo scan. Producer: `laser` (or `sim` before the serial boundary)
 /// at 40 Hz. Consumers: `avoidance`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("haptop::LaserScan.v1")]
+#[type_name("haptop::LaserScan.v2")]
 #[repr(C)]
 pub struct LaserScan {
-    /// Host CLOCK_MONOTONIC of the scan's *acquisition* \[ns\].
+    /// Host CLOCK_MONOTONIC of the scan's *acquisition* \[ns\] (step 0 of
+    /// the sweep, the sensor's time mapped to the host by TM).
     pub t_ns: u64,
     pub seq: u64,
     /// Sensor timestamp \[ms\] (24-bit counter on the UTM-30LN, unwrapped).
@@ -158,7 +159,12 @@ pub struct LaserScan {
     pub angle_increment_rad: f64,
     /// Number of valid entries in `ranges_mm`.
     pub n_ranges: u32,
-    pub _pad: u32,
+    /// When the host received the scan's last byte, after `t_ns` \[µs\]
+    /// (the sensor's sweep and output latency plus the transfer; 0 =
+    /// unknown, e.g. a scan made before the serial boundary). The host
+    /// receive time is `t_ns + 1000·rx_delay_us`: the start of the scan →
+    /// attitude-target latency (docs/latency.md).
+    pub rx_delay_us: u32,
     /// Ranges \[mm\]; values below 20 are the sensor's error codes (no return).
     pub ranges_mm: [u32; MAX_BEAMS],
 }

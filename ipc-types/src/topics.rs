@@ -95,7 +95,20 @@ pub struct ServiceSpec {
     pub rt_priority: u8,
     /// CPU to pin the loop to.
     pub cpu: usize,
+    /// Phase of the loop's deadlines on the CLOCK_MONOTONIC grid \[µs\]:
+    /// `Some(φ)` puts every deadline at `k·period_us + φ`, so loops of one
+    /// period keep a fixed order across processes, whenever each started (the
+    /// controller [`CONTROLLER_PHASE_US`] after the trajectory, so it uses
+    /// the setpoint of the same 5 ms slot); `None`: the first deadline is one
+    /// period after the process started.
+    pub phase_us: Option<u64>,
 }
+
+/// The controller's phase after the trajectory generator's \[µs\]: more
+/// than the trajectory's wake-up latency plus run time (≈ 0.15 ms at p99
+/// on the 2-core test VM), so the controller's cycle sees the setpoint the
+/// trajectory published in the same slot (docs/latency.md).
+pub const CONTROLLER_PHASE_US: u64 = 500;
 
 /// Index of each process in [`SERVICES`] (carried in `ServiceHealth::service`).
 pub mod svc {
@@ -127,6 +140,7 @@ pub const SERVICES: [ServiceSpec; 8] = [
         period_us: 1_000,
         rt_priority: 80,
         cpu: 1,
+        phase_us: None,
     },
     ServiceSpec {
         name: "laser",
@@ -134,6 +148,7 @@ pub const SERVICES: [ServiceSpec; 8] = [
         period_us: 25_000,
         rt_priority: 60,
         cpu: 0,
+        phase_us: None,
     },
     ServiceSpec {
         name: "avoidance",
@@ -141,6 +156,7 @@ pub const SERVICES: [ServiceSpec; 8] = [
         period_us: 10_000,
         rt_priority: 65,
         cpu: 0,
+        phase_us: None,
     },
     ServiceSpec {
         name: "trajectory",
@@ -148,6 +164,7 @@ pub const SERVICES: [ServiceSpec; 8] = [
         period_us: 5_000,
         rt_priority: 70,
         cpu: 0,
+        phase_us: Some(0),
     },
     ServiceSpec {
         name: "controller",
@@ -155,6 +172,7 @@ pub const SERVICES: [ServiceSpec; 8] = [
         period_us: 5_000,
         rt_priority: 75,
         cpu: 0,
+        phase_us: Some(CONTROLLER_PHASE_US),
     },
     ServiceSpec {
         name: "sim",
@@ -162,6 +180,7 @@ pub const SERVICES: [ServiceSpec; 8] = [
         period_us: 1_000,
         rt_priority: 85,
         cpu: 1,
+        phase_us: None,
     },
     ServiceSpec {
         name: "gs-link",
@@ -169,6 +188,7 @@ pub const SERVICES: [ServiceSpec; 8] = [
         period_us: 20_000,
         rt_priority: 50,
         cpu: 1,
+        phase_us: None,
     },
     ServiceSpec {
         name: "uav-link",
@@ -176,6 +196,7 @@ pub const SERVICES: [ServiceSpec; 8] = [
         period_us: 20_000,
         rt_priority: 50,
         cpu: 0,
+        phase_us: None,
     },
 ];
 
@@ -245,3 +266,29 @@ mod tests {
         assert!(domain_config("bad/prefix").is_err());
     }
 }
+
+/// An iceoryx2 event service: a producer wakes the loops of its consumers
+/// when a sample they wait for is out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EventTopic {
+    /// iceoryx2 service name.
+    pub name: &'static str,
+    /// Notifiers: 2 so a restarted producer can attach while the dead one's
+    /// port is being reclaimed.
+    pub max_notifiers: usize,
+    /// Listeners: a restarted consumer and its make-before-break successor
+    /// (`haptop restart`) overlap.
+    pub max_listeners: usize,
+}
+
+/// The laser driver notifies it right after it published a `LaserScan`;
+/// avoidance's loop wakes on it and projects the scan at once instead of at
+/// its next 10 ms deadline (docs/latency.md).
+pub const LASER_SCAN_READY: EventTopic = EventTopic {
+    name: "haptop/laser/scan_ready",
+    max_notifiers: 2,
+    max_listeners: 4,
+};
+
+/// Every event service, for resource cleanup.
+pub const ALL_EVENTS: &[EventTopic] = &[LASER_SCAN_READY];

@@ -427,12 +427,16 @@ fn sim_multi_process(
                 .unwrap_or_else(|| "-".into())
         };
         println!(
-            "  scan -> SET_ATTITUDE_TARGET: n {} p50 {} p99 {} max {} ms (target p99 <= {:.1} ms)",
+            "  scan received -> SET_ATTITUDE_TARGET: n {} p50 {} p99 {} max {} ms (target p99 <= {:.1} ms); from acquisition p99 {} ms",
             l["count"],
             ms("p50_ns"),
             ms("p99_ns"),
             ms("max_ns"),
-            l["target_ns"].as_f64().unwrap_or(0.0) * 1e-6
+            l["target_ns"].as_f64().unwrap_or(0.0) * 1e-6,
+            l["from_acquisition"]["p99_ns"]
+                .as_f64()
+                .map(|v| format!("{:.2}", v * 1e-6))
+                .unwrap_or_else(|| "-".into())
         );
     }
     if let Ok(h) = std::fs::read_to_string(out.join("health.json")) {

@@ -1,7 +1,10 @@
 //! `haptop-avoidance`: laser obstacle avoidance (§4.2, (7)(8)(23), §4.3) as
 //! its own process.
 //!
-//! Every 10 ms (100 Hz, `ipc_types::SERVICES`):
+//! Every 10 ms (100 Hz, `ipc_types::SERVICES`), and at once when the laser
+//! driver signals a new scan (`ipc_types::LASER_SCAN_READY`, an extra
+//! event cycle between deadlines, so the scan → attitude-target latency
+//! does not wait for the grid: docs/latency.md):
 //! - on each NEW laser scan: the blind-sector memory is updated with the
 //!   previous scan's features, the scan is projected to the NED x-y plane
 //!   with the latest vehicle pose ([`avoidance::project_scan`], §4.2) and the
@@ -33,16 +36,20 @@ pub use avoidance::cycle::{
     JOYSTICK_MAX_AGE_NS, LASER_MAX_AGE_NS, TRAJECTORY_MAX_AGE_NS, VEHICLE_MAX_AGE_NS,
 };
 use avoidance::AvoidParams;
-use haptop_runtime::{CycleResult, IpcNode, Pub, ServiceShell, Sub};
+use haptop_runtime::{CycleResult, IpcNode, Pub, ServiceShell, Sub, WakeListener};
 use ipc_types::{
     JoystickSetpoint, LaserScan, ObstacleMap, ObstacleVelocity, TrajectorySetpoint, VehicleState,
-    DEFAULT_VEHICLE_PREFIX,
+    DEFAULT_VEHICLE_PREFIX, LASER_SCAN_READY,
 };
 use std::process::ExitCode;
 
 /// The avoidance process's ports and state: the per-cycle body of `main`.
 pub struct AvoidanceShell {
     scan: Sub<LaserScan>,
+    /// Woken by the laser driver right after each scan
+    /// (`ipc_types::LASER_SCAN_READY`): the scan is projected and v_ob
+    /// published at once, not at the next 10 ms deadline.
+    scan_ready: WakeListener,
     vehicle: Sub<VehicleState>,
     setpoint: Sub<TrajectorySetpoint>,
     joystick: Sub<JoystickSetpoint>,
@@ -63,6 +70,7 @@ impl AvoidanceShell {
         let e = |e: haptop_runtime::Error| e.to_string();
         Ok(Self {
             scan: Sub::new(node).map_err(e)?,
+            scan_ready: WakeListener::new(node, &LASER_SCAN_READY).map_err(e)?,
             vehicle: Sub::new(node).map_err(e)?,
             setpoint: Sub::new(node).map_err(e)?,
             joystick: Sub::new(node).map_err(e)?,
@@ -120,6 +128,14 @@ impl ServiceShell for AvoidanceShell {
         self.vel = out.vel;
         let _ = self.vel_pub.publish(&mut self.vel);
         CycleResult::faults(out.faults)
+    }
+
+    fn wake_fd(&self) -> Option<i32> {
+        Some(self.scan_ready.fd())
+    }
+
+    fn drain_wake(&mut self) -> u64 {
+        self.scan_ready.drain()
     }
 }
 
@@ -471,7 +487,9 @@ mod tests {
 
     #[test]
     fn ten_thousand_cycles_allocate_nothing_on_the_heap() {
-        let (_g, mut sh, mut w, _n) = setup("alloc");
+        let (_g, mut sh, mut w, node) = setup("alloc");
+        // the driver's scan-ready event, drained as the woken loop does
+        let mut ready = haptop_runtime::WakeNotifier::new(&node, &LASER_SCAN_READY).expect("ev");
         let t0 = now_ns();
         let mut scan = wall_scan(t0);
         for k in 0..10u64 {
@@ -486,6 +504,7 @@ mod tests {
         let before = sh.published();
         let mut n = 0;
         let mut faults = 0;
+        let mut woken = 0;
         for k in 10..10_010u64 {
             let t = t0 + k * P_NS;
             match k % 8 {
@@ -495,6 +514,7 @@ mod tests {
                     scan.t_ns = t;
                     scan.n_ranges = MAX_BEAMS as u32;
                     w.scan.publish_stamped(&mut scan).expect("pub");
+                    ready.notify();
                 }
                 1 | 2 | 5 => w.all_fresh(t),
                 3 => {
@@ -508,6 +528,7 @@ mod tests {
                 _ => {} // everything ages
             }
             n += count_allocations(|| {
+                woken += sh.drain_wake();
                 if sh.cycle(t).fault_bits != 0 {
                     faults += 1;
                 }
@@ -520,6 +541,7 @@ mod tests {
         assert_eq!(after.0 - before.0, 10_000);
         assert!(after.1 - before.1 >= 2_000, "maps {}", after.1 - before.1);
         assert!(faults >= 3_000, "faulty cycles {faults}");
+        assert_eq!(woken, 2_500, "one wake-up per good scan");
         assert_eq!(n, 0, "{n} heap allocations ({published} samples published)");
     }
 }

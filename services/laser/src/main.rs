@@ -16,10 +16,11 @@
 
 use haptop_config_schema::Schema;
 use haptop_runtime::log::{error, info, warn};
+use haptop_runtime::WakeNotifier;
 use haptop_runtime::{
     health::LoopStats, ipc::Pub, now_ns, open_node, periodic::Tick, rt, shutdown, HEALTH_PERIOD_NS,
 };
-use ipc_types::{fault, service_by_name, LaserScan, ServiceHealth, MAX_BEAMS};
+use ipc_types::{fault, service_by_name, LaserScan, ServiceHealth, LASER_SCAN_READY, MAX_BEAMS};
 use laser::driver::{Driver, DriverParams, DriverState, StampedScan};
 use laser::port::{run, PortHooks, PortOptions};
 use std::path::PathBuf;
@@ -107,9 +108,19 @@ fn config_schema() -> Schema<LaserConfig> {
         .check(DriverParams::SECTION, |c| c.driver.validate())
 }
 
+/// `LaserScan::rx_delay_us`: the host receipt of the scan's last byte after
+/// its acquisition stamp \[µs\], saturated to the field (0 when the receipt
+/// is not after the stamp: unknown).
+fn rx_delay_us(t_acq_ns: u64, t_rx_ns: u64) -> u32 {
+    (t_rx_ns.saturating_sub(t_acq_ns) / 1_000).min(u32::MAX as u64) as u32
+}
+
 /// Publishes scans and the health sample.
 struct Shell {
     scans: Pub<LaserScan>,
+    /// `ipc_types::LASER_SCAN_READY`, notified after each scan (`None`:
+    /// not available, warned once; avoidance then polls at its deadlines).
+    ready: Option<WakeNotifier>,
     health_pub: Option<Pub<ServiceHealth>>,
     sample: Box<LaserScan>,
     health: ServiceHealth,
@@ -132,10 +143,14 @@ impl PortHooks for Shell {
         m.angle_increment_rad = s.angle_increment_rad;
         let n = (s.n_ranges as usize).min(MAX_BEAMS);
         m.n_ranges = n as u32;
+        m.rx_delay_us = rx_delay_us(s.t_acq_ns, s.t_rx_ns);
         m.ranges_mm[..n].copy_from_slice(&s.ranges_mm[..n]);
         m.ranges_mm[n..].fill(0);
         if self.scans.publish_stamped(m).is_err() {
             self.publish_errors += 1;
+        } else if let Some(w) = self.ready.as_mut() {
+            // avoidance projects it now, not at its next 10 ms deadline
+            w.notify();
         }
         // One "cycle" per scan: its arrival against the expected one (the
         // previous arrival plus a period) and the time to publish it.
@@ -234,6 +249,13 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
+    let ready = match WakeNotifier::new(&node, &LASER_SCAN_READY) {
+        Ok(w) => Some(w),
+        Err(e) => {
+            warn!("haptop-laser: no scan-ready event ({e}): avoidance sees each scan at its next deadline");
+            None
+        }
+    };
     let health_pub = match Pub::<ServiceHealth>::new(&node) {
         Ok(p) => Some(p),
         Err(e) => {
@@ -246,6 +268,7 @@ fn main() -> ExitCode {
     let start = now_ns();
     let mut shell = Shell {
         scans,
+        ready,
         health_pub,
         sample: Box::new(LaserScan::zeroed()),
         health: ServiceHealth::zeroed(),
@@ -280,4 +303,20 @@ fn main() -> ExitCode {
         shell.publish_errors
     );
     ExitCode::SUCCESS
+}
+
+#[cfg(test)]
+mod tests {
+    use super::rx_delay_us;
+
+    #[test]
+    fn rx_delay_is_the_receipt_after_the_acquisition_in_microseconds() {
+        // a UTM-30LN scan: step 0 acquired, last byte in 20.4567 ms later
+        assert_eq!(rx_delay_us(1_000_000_000, 1_020_456_700), 20_456);
+        // a receipt not after the stamp (a clock mapping glitch): unknown
+        assert_eq!(rx_delay_us(2_000, 1_000), 0);
+        assert_eq!(rx_delay_us(5, 5), 0);
+        // saturated to the field, never wrapped
+        assert_eq!(rx_delay_us(0, u64::MAX), u32::MAX);
+    }
 }

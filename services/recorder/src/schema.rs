@@ -375,8 +375,9 @@ record_types! {
         angle_min_rad: "angle of return 0, sensor frame, ccw positive [rad]",
         angle_increment_rad: "angle between returns [rad]",
         n_ranges: "valid entries of ranges_mm",
+        rx_delay_us: "host receipt of the scan's last byte after t_ns [us]; 0 = unknown",
         ranges_mm: "ranges [mm]; < 20 are the sensor's error codes",
-    } pad { _pad };
+    };
     VehicleState, "Vehicle state from the autopilot, 200 Hz or faster." {
         t_ns: "CLOCK_MONOTONIC at production [ns]",
         seq: "sequence number",

@@ -4,14 +4,14 @@
 //! `--print-config`, loads the service's parameters (its sections of the
 //! host file over the compiled-in defaults, [`crate::config`]), installs the
 //! shutdown handler, opens the node (named after the service), builds the
-//! service's shell and runs it with [`crate::run_periodic`] at its
+//! service's shell and runs it with [`crate::run_shell`] at its
 //! `ipc_types::SERVICES` period. Exit codes: 0 after a clean SIGTERM/SIGINT
 //! stop (or after `--print-config`), 1 when the configuration is invalid or
 //! the setup fails, 2 on a usage error.
 
 use crate::ipc::IpcNode;
 use crate::log::{error, info};
-use crate::service_loop::{run_periodic, CycleResult};
+use crate::service_loop::{run_shell, CycleResult};
 use crate::shutdown;
 use haptop_config_schema::Schema;
 use ipc_types::service_by_name;
@@ -25,6 +25,19 @@ pub trait ServiceShell {
     /// Returns the `ipc_types::fault` bits of the inputs that were stale or
     /// implausible. Must not allocate, lock, format or block.
     fn cycle(&mut self, now_ns: u64) -> CycleResult;
+
+    /// A descriptor whose readability means "an input arrived: run a cycle
+    /// now" (a [`crate::WakeListener`]'s), or `None` (the default): the
+    /// loop is purely periodic.
+    fn wake_fd(&self) -> Option<i32> {
+        None
+    }
+
+    /// Takes the pending wake-ups without blocking; returns how many there
+    /// were (0 = spurious: no event cycle runs).
+    fn drain_wake(&mut self) -> u64 {
+        0
+    }
 }
 
 /// Parsed command line of a service process.
@@ -161,7 +174,7 @@ pub fn run_service<S: ServiceShell>(
             return ExitCode::from(1);
         }
     };
-    let mut shell = match build(&node) {
+    let shell = match build(&node) {
         Ok(s) => s,
         Err(e) => {
             error!(service = name, "haptop-{name}: {e}");
@@ -172,7 +185,7 @@ pub fn run_service<S: ServiceShell>(
     if shutdown::shutdown_requested() {
         return ExitCode::SUCCESS; // stopped during setup
     }
-    let r = run_periodic(spec, &node, move |now| shell.cycle(now));
+    let r = run_shell(spec, &node, shell);
     drop(node);
     match r {
         Ok(()) => ExitCode::SUCCESS,

@@ -32,6 +32,8 @@ pub struct LoopStats {
     input_faults: u64,
     interval_fault_bits: u32,
     last_cycle_fault_bits: u32,
+    /// Event cycles (woken between deadlines).
+    event_cycles: u64,
 }
 
 impl LoopStats {
@@ -53,6 +55,7 @@ impl LoopStats {
             input_faults: 0,
             interval_fault_bits: 0,
             last_cycle_fault_bits: 0,
+            event_cycles: 0,
         }
     }
 
@@ -83,6 +86,21 @@ impl LoopStats {
     pub fn record_catch_up(&mut self, run_ns: u64) {
         self.cycles += 1;
         self.run.record(run_ns);
+    }
+
+    /// Records an event cycle (woken by an input between deadlines,
+    /// `ServiceLoop::cycle_woken`): its run time only; it is not a periodic
+    /// cycle, so neither the cycle count (the rate) nor the wake-up
+    /// latency changes. No allocation.
+    #[inline]
+    pub fn record_event(&mut self, run_ns: u64) {
+        self.event_cycles += 1;
+        self.run.record(run_ns);
+    }
+
+    /// Event cycles run so far.
+    pub fn event_cycles(&self) -> u64 {
+        self.event_cycles
     }
 
     /// Records the input-fault bits (`ipc_types::fault`) of one cycle: a

@@ -16,6 +16,7 @@
 //! - [`notify`]: systemd `READY=1` / allocation-free `WATCHDOG=1`.
 //! - [`checks`]: plausibility checks of input samples.
 //! - [`log`]: `tracing` to journald under systemd, to the terminal otherwise.
+//! - [`wake`]: iceoryx2 events that wake a loop between its deadlines.
 //!
 //! Nothing on the per-cycle path allocates, locks, formats or blocks (other
 //! than the loop's own sleep and non-blocking IPC); see the README and
@@ -35,6 +36,7 @@ pub mod rt;
 pub mod rt_service;
 pub mod service_loop;
 pub mod shutdown;
+pub mod wake;
 
 pub use cli::{run_service, service_main, ServiceArgs, ServiceShell};
 pub use clock::{cpu_time_ns, now_ns};
@@ -47,5 +49,6 @@ pub use ipc::{
 pub use periodic::{PeriodicTimer, Tick};
 pub use rt::{apply, RtSettings, RtStatus, NO_RT_ENV};
 pub use rt_service::RtIpc;
-pub use service_loop::{run_periodic, run_periodic_with, CycleResult, ServiceLoop};
+pub use service_loop::{run_periodic, run_periodic_with, run_shell, CycleResult, ServiceLoop};
 pub use shutdown::shutdown_requested;
+pub use wake::{WakeListener, WakeNotifier};

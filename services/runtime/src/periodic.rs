@@ -77,6 +77,22 @@ pub fn sleep_until_ns(deadline_ns: u64) {
     }
 }
 
+/// The first deadline strictly after `now_ns` on the grid
+/// `k·period_ns + phase_ns` of CLOCK_MONOTONIC (`ServiceSpec::phase_us`):
+/// loops of one period in different processes then keep a fixed order,
+/// whenever each of them started. `phase_ns` is taken modulo the period.
+#[inline]
+pub fn first_aligned_deadline(now_ns: u64, period_ns: u64, phase_ns: u64) -> u64 {
+    let period_ns = period_ns.max(1);
+    let phase_ns = phase_ns % period_ns;
+    let base = now_ns - now_ns % period_ns + phase_ns;
+    if base > now_ns {
+        base
+    } else {
+        base + period_ns
+    }
+}
+
 impl PeriodicTimer {
     /// A timer whose first deadline is one period from now. A zero period is
     /// raised to 1 ns.
@@ -107,8 +123,26 @@ impl PeriodicTimer {
     /// deadline is already past, skips to the next future one and counts the
     /// skipped deadlines in `missed`. No allocation, no lock.
     pub fn wait(&mut self) -> Tick {
-        let (deadline_ns, missed) = next_future_deadline(self.next_ns, now_ns(), self.period_ns);
+        let (deadline_ns, missed) = self.plan();
         sleep_until_ns(deadline_ns);
+        self.served(deadline_ns, missed)
+    }
+
+    /// The first half of [`wait`](Self::wait), for a caller that sleeps
+    /// its own way (waking early for events, `ServiceLoop::cycle_woken`):
+    /// the deadline the next wake-up serves and the deadlines skipped to
+    /// reach it, decided *before* the sleep (a deadline reached by the sleep
+    /// is served, not missed).
+    #[inline]
+    pub fn plan(&self) -> (u64, u64) {
+        next_future_deadline(self.next_ns, now_ns(), self.period_ns)
+    }
+
+    /// The second half of [`wait`](Self::wait): the caller has slept to
+    /// `deadline_ns` (from [`plan`](Self::plan)); records the wake-up and
+    /// moves to the next deadline.
+    #[inline]
+    pub fn served(&mut self, deadline_ns: u64, missed: u64) -> Tick {
         let wake_ns = now_ns();
         self.next_ns = deadline_ns.saturating_add(self.period_ns);
         Tick {
@@ -137,6 +171,29 @@ mod tests {
         assert_eq!(next_future_deadline(1_000, 1_200, 100), (1_300, 3));
         // zero period does not divide by zero
         assert_eq!(next_future_deadline(10, 20, 0), (21, 11));
+    }
+
+    #[test]
+    fn aligned_deadlines_sit_on_the_phase_grid() {
+        // 5 ms grid, phase 0.5 ms
+        let (p, ph) = (5_000_000, 500_000);
+        assert_eq!(first_aligned_deadline(0, p, ph), 500_000);
+        assert_eq!(first_aligned_deadline(499_999, p, ph), 500_000);
+        // on the grid point itself: strictly after
+        assert_eq!(first_aligned_deadline(500_000, p, ph), 5_500_000);
+        assert_eq!(first_aligned_deadline(4_999_999, p, ph), 5_500_000);
+        assert_eq!(
+            first_aligned_deadline(12_345_678_901, p, ph),
+            12_345_500_000 + p
+        );
+        // phase 0, and a phase beyond the period folds back
+        assert_eq!(first_aligned_deadline(7_000_000, p, 0), 10_000_000);
+        assert_eq!(first_aligned_deadline(7_000_000, p, p + 1_000), 10_001_000);
+        // two loops started at different times land on the same grid
+        let a = first_aligned_deadline(1_234_567, p, ph);
+        let b = first_aligned_deadline(98_765_432, p, ph);
+        assert_eq!((b - a) % p, 0);
+        assert_eq!(first_aligned_deadline(10, 0, 0), 11);
     }
 
     #[test]

@@ -14,19 +14,25 @@
 //! `tests/alloc_free.rs`). A failed health publish is counted
 //! ([`ServiceLoop::health_errors`]), never fatal.
 
+use crate::cli::ServiceShell;
 use crate::clock::now_ns;
 use crate::health::{LoopStats, HEALTH_PERIOD_NS};
 use crate::ipc::{Error, IpcNode, Pub};
 use crate::notify::Notifier;
-use crate::periodic::{PeriodicTimer, Tick};
+use crate::periodic::{first_aligned_deadline, sleep_until_ns, PeriodicTimer, Tick};
 use crate::rt::{self, RtSettings, RtStatus};
 use crate::shutdown;
+use crate::wake::{wait_readable_until, Wake};
 use ipc_types::{service_by_name, ServiceHealth, ServiceSpec};
 
 /// After a stall, the skipped deadlines of at most this span \[ns\] are run
 /// late; older ones are dropped (and still counted as misses). 100 ms is
 /// 100 haptic cycles or 20 trajectory cycles: a few milliseconds of work.
 pub const MAX_CATCH_UP_NS: u64 = 100_000_000;
+
+/// Event cycles ([`ServiceLoop::cycle_woken`]) allowed between two
+/// deadlines.
+pub const MAX_EVENT_CYCLES: u32 = 4;
 
 /// What one cycle of a service body reports.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -75,7 +81,8 @@ impl core::fmt::Debug for ServiceLoop {
 
 impl ServiceLoop {
     /// Opens the health publisher, applies `settings`, and starts the timer
-    /// at the spec's period (first deadline one period from now). An
+    /// at the spec's period (first deadline one period from now, or the next
+    /// point of the spec's phase grid, `ServiceSpec::phase_us`). An
     /// event-driven spec (`period_us == 0`) is an error. If the health topic
     /// cannot be joined (e.g. its `max_publishers` is exhausted), the loop
     /// warns once on stderr and runs without health samples: a flight
@@ -100,11 +107,15 @@ impl ServiceLoop {
         let rt = rt::apply(settings);
         let start = now_ns();
         let period_ns = spec.period_us.saturating_mul(1_000);
+        let first_deadline = match spec.phase_us {
+            Some(phase_us) => first_aligned_deadline(start, period_ns, phase_us * 1_000),
+            None => start + period_ns,
+        };
         // The ports exist (the body owning them is built before the loop):
         // tell systemd we are ready, and arm the watchdog.
         let notifier = Notifier::from_env(spec.name, start);
         Ok(Self {
-            timer: PeriodicTimer::starting_at(period_ns, start + period_ns),
+            timer: PeriodicTimer::starting_at(period_ns, first_deadline),
             stats: LoopStats::new(service, rt.rt_flags(), start),
             health_pub,
             health: ServiceHealth::zeroed(),
@@ -134,6 +145,13 @@ impl ServiceLoop {
     #[inline]
     pub fn cycle<F: FnMut(u64) -> CycleResult>(&mut self, body: &mut F) -> Tick {
         let tick = self.timer.wait();
+        self.after_wake(body, tick)
+    }
+
+    /// Everything of a cycle after its wake-up: the body, the watchdog, the
+    /// catch-up of skipped deadlines.
+    #[inline]
+    fn after_wake<F: FnMut(u64) -> CycleResult>(&mut self, body: &mut F, tick: Tick) -> Tick {
         self.run_one(body, &tick, false);
         self.notifier.tick(tick.wake_ns);
         let period = self.timer.period_ns().max(1);
@@ -154,6 +172,51 @@ impl ServiceLoop {
             self.run_one(body, &late, true);
         }
         tick
+    }
+
+    /// [`cycle`](Self::cycle) of `shell`, but the wait for the deadline also
+    /// ends when the shell's [`ServiceShell::wake_fd`] becomes readable (an
+    /// iceoryx2 event: [`crate::wake`]). Then [`ServiceShell::drain_wake`]
+    /// takes the pending notifications and, if there were any,
+    /// `shell.cycle(now)` runs at once, between deadlines: an *event
+    /// cycle*. Its run time and faults are recorded; it is not a periodic
+    /// cycle (no wake-up latency, not in the rate). At most
+    /// [`MAX_EVENT_CYCLES`] event cycles run per period; past that, the loop
+    /// sleeps to its deadline (a flooding producer cannot starve it). Then
+    /// the periodic cycle runs as in `cycle`. Without a wake descriptor this
+    /// is `cycle`. No allocation.
+    #[inline]
+    pub fn cycle_woken<S: ServiceShell>(&mut self, shell: &mut S) -> Tick {
+        let Some(fd) = shell.wake_fd() else {
+            return self.cycle(&mut |now| shell.cycle(now));
+        };
+        let (deadline, missed) = self.timer.plan();
+        let mut events = 0;
+        let mut reached = false;
+        while events < MAX_EVENT_CYCLES {
+            match wait_readable_until(fd, deadline) {
+                Wake::Deadline => {
+                    reached = true;
+                    break;
+                }
+                Wake::Readable => {
+                    events += 1;
+                    if shell.drain_wake() == 0 {
+                        continue;
+                    }
+                    let t = now_ns();
+                    crate::ipc::set_cycle_lateness_ns(0);
+                    let r = shell.cycle(t);
+                    self.stats.record_faults(r.fault_bits);
+                    self.stats.record_event(now_ns().saturating_sub(t));
+                }
+            }
+        }
+        if !reached {
+            sleep_until_ns(deadline);
+        }
+        let tick = self.timer.served(deadline, missed);
+        self.after_wake(&mut |now| shell.cycle(now), tick)
     }
 
     #[inline]
@@ -250,6 +313,27 @@ pub fn run_periodic<F: FnMut(u64) -> CycleResult>(
     body: F,
 ) -> Result<(), Error> {
     run_periodic_with(spec, node, &RtSettings::from_spec(spec), None, body).map(|_| ())
+}
+
+/// [`run_periodic`] for a [`ServiceShell`]: every cycle through
+/// [`ServiceLoop::cycle_woken`], so a shell with a wake descriptor also runs
+/// event cycles between its deadlines.
+pub fn run_shell<S: ServiceShell>(
+    spec: &ServiceSpec,
+    node: &IpcNode,
+    mut shell: S,
+) -> Result<(), Error> {
+    if !shutdown::installed() {
+        shutdown::install().map_err(Error::Config)?;
+    }
+    let mut lp = ServiceLoop::new(spec, node, &RtSettings::from_spec(spec))?;
+    while !shutdown::shutdown_requested() {
+        lp.cycle_woken(&mut shell);
+    }
+    lp.publish_health(now_ns());
+    drop(lp);
+    drop(shell); // the service's ports, before the caller drops the node
+    Ok(())
 }
 
 /// [`run_periodic`] with explicit RT settings and an optional cycle limit

@@ -39,6 +39,7 @@ fn tiny_spec() -> ServiceSpec {
         period_us: 20,
         rt_priority: 0,
         cpu: 0,
+        phase_us: None,
     }
 }
 
@@ -283,4 +284,65 @@ fn new_connections_allocate_then_steady_state_returns() {
          {first_publish_of_new_pub}, first poll with a new publisher {first_poll_with_new_pub}"
     );
     assert!(sub.received() >= 2000);
+}
+
+/// The scan-ready path of docs/latency.md: the producer publishes and
+/// notifies, the consumer's loop wakes on the event, drains it and runs an
+/// event cycle, then its periodic cycle. 2 000 rounds, no allocation.
+#[test]
+fn woken_loop_with_notify_and_drain_allocates_nothing() {
+    struct Shell {
+        listener: haptop_runtime::WakeListener,
+        scan: Sub<LaserScan>,
+        runs: u64,
+    }
+    impl haptop_runtime::ServiceShell for Shell {
+        fn cycle(&mut self, _now: u64) -> CycleResult {
+            self.runs += 1;
+            let _ = self.scan.poll();
+            CycleResult::OK
+        }
+        fn wake_fd(&self) -> Option<i32> {
+            Some(self.listener.fd())
+        }
+        fn drain_wake(&mut self) -> u64 {
+            self.listener.drain()
+        }
+    }
+    let prefix = domain("allocwake");
+    let _guard = DomainGuard(prefix.clone());
+    let node = open_node("avoidance", &prefix).expect("node");
+    let ev = ipc_types::LASER_SCAN_READY;
+    let mut notifier = haptop_runtime::WakeNotifier::new(&node, &ev).expect("notifier");
+    let mut scan_pub = Pub::<LaserScan>::new(&node).expect("pub");
+    let mut shell = Shell {
+        listener: haptop_runtime::WakeListener::new(&node, &ev).expect("listener"),
+        scan: Sub::new(&node).expect("sub"),
+        runs: 0,
+    };
+    let spec = ServiceSpec {
+        period_us: 200,
+        ..tiny_spec()
+    };
+    let mut lp = ServiceLoop::new(&spec, &node, &RtSettings::none("avoidance")).expect("loop");
+    lp.set_health_period_ns(u64::MAX / 4);
+    let mut scan = LaserScan::zeroed();
+    for _ in 0..50 {
+        let _ = scan_pub.publish(&mut scan);
+        notifier.notify();
+        lp.cycle_woken(&mut shell);
+    }
+    let events_before = lp.stats().event_cycles();
+    let n = count_allocations(|| {
+        for _ in 0..2_000 {
+            let _ = scan_pub.publish(&mut scan);
+            notifier.notify();
+            lp.cycle_woken(&mut shell);
+        }
+    });
+    assert_eq!(n, 0, "{n} allocations in 2 000 notify/wake rounds");
+    // every notification before a deadline woke an event cycle
+    let events = lp.stats().event_cycles() - events_before;
+    assert!(events >= 1_000, "only {events} event cycles of 2 000");
+    assert_eq!(notifier.failures(), 0);
 }

@@ -95,6 +95,7 @@ fn every_flight_service_of_one_host_gets_a_health_publisher_or_runs_without() {
         period_us: 1_000,
         rt_priority: 0,
         cpu: 0,
+        phase_us: None,
     };
     let loops: Vec<ServiceLoop> = ["avoidance", "trajectory", "controller", "laser"]
         .into_iter()
@@ -161,4 +162,125 @@ fn a_stall_is_caught_up_not_skipped() {
         "only {back_to_back} caught-up cycles: {:?}",
         &wakes[..20]
     );
+}
+
+/// A loop woken through an iceoryx2 event: the shell for the two tests below.
+struct WokenShell {
+    listener: haptop_runtime::WakeListener,
+    runs: Vec<u64>,
+    drained: u64,
+}
+
+impl haptop_runtime::ServiceShell for WokenShell {
+    fn cycle(&mut self, now_ns: u64) -> CycleResult {
+        self.runs.push(now_ns);
+        CycleResult::OK
+    }
+    fn wake_fd(&self) -> Option<i32> {
+        Some(self.listener.fd())
+    }
+    fn drain_wake(&mut self) -> u64 {
+        let n = self.listener.drain();
+        self.drained += n;
+        n
+    }
+}
+
+/// The event → avoidance path of docs/latency.md: a notification between
+/// two deadlines runs an event cycle at once, before the deadline, without
+/// counting as a periodic cycle; the periodic cycle still runs at its
+/// deadline, on the spec's phase grid.
+#[test]
+fn a_notification_runs_an_event_cycle_before_the_deadline() {
+    let prefix = domain("woken");
+    let _guard = DomainGuard(prefix.clone());
+    let node = open_node("avoidance", &prefix).expect("node");
+    let spec = ServiceSpec {
+        period_us: 2_000_000, // 2 s: the notification comes long before
+        phase_us: Some(700_000),
+        ..SERVICES[svc::AVOIDANCE as usize]
+    };
+    let ev = ipc_types::LASER_SCAN_READY;
+    let mut shell = WokenShell {
+        listener: haptop_runtime::WakeListener::new(&node, &ev).expect("listener"),
+        runs: Vec::with_capacity(8),
+        drained: 0,
+    };
+    let mut lp = ServiceLoop::new(&spec, &node, &RtSettings::none("avoidance")).expect("loop");
+    let notifier_prefix = prefix.clone();
+    let (tx, rx) = std::sync::mpsc::channel::<u64>();
+    let t = std::thread::spawn(move || {
+        let node = open_node("laser", &notifier_prefix).expect("node");
+        let mut n = haptop_runtime::WakeNotifier::new(&node, &ev).expect("notifier");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        let sent = haptop_runtime::now_ns();
+        assert_eq!(n.notify(), 1, "one listener");
+        tx.send(sent).unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    });
+    let tick = lp.cycle_woken(&mut shell);
+    let sent = rx.recv().unwrap();
+    t.join().unwrap();
+    // the deadline is on the phase grid k·2 s + 0.7 s
+    assert_eq!(tick.deadline_ns % 2_000_000_000, 700_000_000);
+    // two body runs: the event cycle (after the notification, before the
+    // deadline) and the periodic one (at or after it)
+    assert_eq!(shell.runs.len(), 2, "{:?}", shell.runs);
+    assert!(shell.drained >= 1);
+    assert!(shell.runs[0] >= sent, "event cycle before the notification");
+    assert!(
+        shell.runs[0] < tick.deadline_ns,
+        "the event cycle waited for the deadline"
+    );
+    assert!(shell.runs[1] >= tick.deadline_ns);
+    assert_eq!(
+        lp.stats().cycles(),
+        1,
+        "the event cycle is not a periodic one"
+    );
+    assert_eq!(lp.stats().event_cycles(), 1);
+}
+
+/// A producer that notifies without pause cannot starve the loop: at most
+/// MAX_EVENT_CYCLES event cycles run per period, then it sleeps to its
+/// deadline and runs its periodic cycle.
+#[test]
+fn a_flood_of_notifications_is_bounded_per_period() {
+    let prefix = domain("flood");
+    let _guard = DomainGuard(prefix.clone());
+    let node = open_node("avoidance", &prefix).expect("node");
+    let spec = ServiceSpec {
+        period_us: 50_000,
+        ..SERVICES[svc::AVOIDANCE as usize]
+    };
+    let ev = ipc_types::LASER_SCAN_READY;
+    let mut shell = WokenShell {
+        listener: haptop_runtime::WakeListener::new(&node, &ev).expect("listener"),
+        runs: Vec::with_capacity(1024),
+        drained: 0,
+    };
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let (p2, s2) = (prefix.clone(), stop.clone());
+    let t = std::thread::spawn(move || {
+        let node = open_node("laser", &p2).expect("node");
+        let mut n = haptop_runtime::WakeNotifier::new(&node, &ev).expect("notifier");
+        while !s2.load(std::sync::atomic::Ordering::Relaxed) {
+            n.notify();
+            std::thread::sleep(std::time::Duration::from_micros(200));
+        }
+    });
+    let mut lp = ServiceLoop::new(&spec, &node, &RtSettings::none("avoidance")).expect("loop");
+    for _ in 0..5 {
+        lp.cycle_woken(&mut shell);
+    }
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    t.join().unwrap();
+    assert_eq!(lp.stats().cycles(), 5 + lp.stats().deadline_misses());
+    let per_period = haptop_runtime::service_loop::MAX_EVENT_CYCLES as u64;
+    assert!(
+        lp.stats().event_cycles() <= 5 * per_period,
+        "{} event cycles in 5 periods",
+        lp.stats().event_cycles()
+    );
+    assert!(lp.stats().event_cycles() >= 1, "never woken");
 }

@@ -132,6 +132,9 @@ struct Ports {
     vehicle_state: Option<Pub<VehicleState>>,
     /// `None` when the laser is on a pty (the driver publishes it).
     laser: Option<Pub<LaserScan>>,
+    /// Notified after each of those scans, as the driver does
+    /// (`ipc_types::LASER_SCAN_READY`).
+    laser_ready: Option<haptop_runtime::WakeNotifier>,
     /// The driver's scans, recorded when the laser is on a pty.
     laser_in: Option<Sub<LaserScan>>,
     device_cmd: Sub<DeviceCommand>,
@@ -148,6 +151,11 @@ impl Ports {
             device_state: Pub::new(g)?,
             vehicle_state: if ap_pty { None } else { Some(Pub::new(v)?) },
             laser: if laser_pty { None } else { Some(Pub::new(v)?) },
+            laser_ready: if laser_pty {
+                None
+            } else {
+                Some(haptop_runtime::WakeNotifier::new(v, &LASER_SCAN_READY)?)
+            },
             laser_in: if laser_pty { Some(Sub::new(v)?) } else { None },
             device_cmd: Sub::new(g)?,
             attitude: Sub::new(v)?,
@@ -415,8 +423,15 @@ impl LaserDev {
         lat: &mut e2e::E2e,
     ) {
         let (scans, dropped) = (&mut self.scans, &mut self.records_dropped);
-        let rx_ns = now_ns();
+        let seen_ns = now_ns();
         let _ = laser_in.poll_each(|s| {
+            // the driver's own receipt stamp; without it, when this 1 kHz
+            // poll saw the scan (an upper bound)
+            let rx_ns = if s.rx_delay_us != 0 {
+                s.t_ns + u64::from(s.rx_delay_us) * 1_000
+            } else {
+                seen_ns
+            };
             lat.scan_arrived(s.t_ns, rx_ns);
             if scans.len() < scans.capacity() {
                 scans.push(ScanRec {
@@ -668,6 +683,9 @@ impl SimProc {
                     self.scan.sensor_t_ms = (t * 1000.0).round() as u64;
                     self.scan.t_ns = 0;
                     if laser.publish(&mut self.scan).is_ok() {
+                        if let Some(r) = p.laser_ready.as_mut() {
+                            r.notify();
+                        }
                         // the direct hand-over: acquired = published
                         self.lat.scan_arrived(self.scan.t_ns, self.scan.t_ns);
                     }
@@ -1084,11 +1102,17 @@ mod e2e {
                         .collect(),
                 )
             };
-            let total = hop(|r| (r.scan_t_ns, r.end_ns));
+            // Judged from the host's receipt of the scan: what software
+            // can act on. From the acquisition stamp, the sensor's own sweep
+            // and output latency (~19-21 ms on a UTM-30LN) come first.
+            let total = hop(|r| (r.arrival_ns, r.end_ns));
+            let acquisition = hop(|r| (r.scan_t_ns, r.end_ns));
             let target = target_ns();
             let p99 = total["p99_ns"].as_i64();
             serde_json::json!({
-                "what": "laser scan host acquisition stamp (LaserScan.t_ns) -> the first SET_ATTITUDE_TARGET reflecting it written to the serial port",
+                "what": "laser scan received by the host (LaserScan.t_ns + rx_delay_us, the driver's receipt of its last byte) -> the first SET_ATTITUDE_TARGET reflecting it written to the serial port",
+                "from_acquisition": acquisition,
+                "from_acquisition_note": "the same end point from the scan's acquisition stamp (LaserScan.t_ns, step 0 of the sweep): adds the sensor's sweep and output latency",
                 "end_point": if self.direct {
                     "AttitudeCommand publication (direct iceoryx2 hand-over: no serial port)"
                 } else {
@@ -1111,7 +1135,7 @@ mod e2e {
                     "setpoint_to_end": hop(|r| (r.setpoint_ns, r.end_ns)),
                     "arrival_to_end": hop(|r| (r.arrival_ns, r.end_ns)),
                 },
-                "hops_note": "arrival = when the world process saw the LaserScan on iceoryx2 (its 1 kHz poll: up to ~1 ms after the driver published it; capped by the first avoidance output using it); avoidance/setpoint = t_ns of the first ObstacleVelocity/TrajectorySetpoint carrying the scan's stamp; end = written_ns (the serial write; the command is published right after it, at command_ns)",
+                "hops_note": "arrival = the driver's receipt of the scan (LaserScan.t_ns + rx_delay_us; without rx_delay_us: when the world's 1 kHz poll saw the LaserScan, capped by the first avoidance output using it); avoidance/setpoint = t_ns of the first ObstacleVelocity/TrajectorySetpoint carrying the scan's stamp; end = written_ns (the serial write; the command is published right after it, at command_ns)",
                 "commands_seen": self.commands,
                 "skipped": {
                     "hidden_by_seq_gap": self.hidden,
@@ -1151,8 +1175,14 @@ mod e2e {
                 .map(|v| format!("{:.2}", v as f64 * 1e-6))
                 .unwrap_or_else(|| "-".into())
         };
+        let acq = |k: &str| {
+            r["from_acquisition"][k]
+                .as_i64()
+                .map(|v| format!("{:.2}", v as f64 * 1e-6))
+                .unwrap_or_else(|| "-".into())
+        };
         format!(
-            "scan -> SET_ATTITUDE_TARGET ({}): n {} p50 {} ms p99 {} ms max {} ms (target p99 <= {:.1} ms: {})",
+            "scan received -> SET_ATTITUDE_TARGET ({}): n {} p50 {} ms p99 {} ms max {} ms (target p99 <= {:.1} ms: {}); from acquisition p50 {} ms p99 {} ms",
             if r["end_point"].as_str().unwrap_or("").starts_with("serial") {
                 "serial write"
             } else {
@@ -1167,7 +1197,9 @@ mod e2e {
                 Some(true) => "met",
                 Some(false) => "MISSED",
                 None => "no data",
-            }
+            },
+            acq("p50_ns"),
+            acq("p99_ns"),
         )
     }
 }
@@ -1236,10 +1268,14 @@ mod tests {
         e.command(&cmd(9, s2, s3 + 35 * ms, s3 + 35 * ms), true);
         assert_eq!(e.records().len(), 2);
         let r = e.report();
-        assert_eq!(r["count"], 2);
+        // judged from the receipt: only s1's arrival is known (7.99 ms)
+        assert_eq!(r["count"], 1);
+        assert_eq!(r["max_ns"], (8 * ms - 10_000) as i64);
+        // from the acquisition stamp: both scans, the later one 35 ms
+        assert_eq!(r["from_acquisition"]["count"], 2);
+        assert_eq!(r["from_acquisition"]["max_ns"], 35 * ms as i64);
         assert_eq!(r["late_written"], 1);
         assert_eq!(r["skipped"]["hidden_by_seq_gap"], 1);
-        assert_eq!(r["max_ns"], 35 * ms as i64);
         assert_eq!(r["hops"]["arrival_to_avoidance"]["count"], 1);
         assert_eq!(r["hops"]["arrival_to_avoidance"]["p50_ns"], 4 * ms as i64);
         assert_eq!(r["pass"], false);
