@@ -27,7 +27,7 @@ use crate::keys::{self, Role};
 use crate::map::decimate;
 use crate::monitor::{to_local, LinkMonitor, HEARTBEAT_PERIOD_NS};
 use crate::ring::{RxRing, RxSlot};
-use crate::streams::{down_all, up_all, validate_vehicle_id, Stream};
+use crate::streams::{down_all, up_all, validate_vehicle_id, Dir, Stream};
 use crate::wire::{self, Header, MapMsg, WireBuf, MAX_WIRE_BYTES};
 use crate::zconfig::{self, LinkEndpoint, Side};
 use haptop_config_schema::ConfigError;
@@ -103,6 +103,14 @@ pub struct GsArgs {
     #[arg(long, value_name = "HZ", default_value_t = DEFAULT_SETPOINT_RATE_HZ,
           value_parser = clap::value_parser!(u32).range(1..=1000))]
     pub setpoint_rate_hz: u32,
+    /// Zenoh sessions (QUIC connections) to the vehicle [count, 1..=8]:
+    /// the setpoints go round robin over lanes 1.., heartbeats and the
+    /// supervisor state on lane 0, each other feedback stream on a lane of
+    /// its own, so no connection's minimum congestion window limits them
+    /// on a lossy WiFi (see `streams::lanes_of`).
+    #[arg(long, value_name = "N", default_value_t = crate::streams::DEFAULT_LANES as u8,
+          value_parser = clap::value_parser!(u8).range(1..=crate::streams::MAX_LANES as i64))]
+    pub lanes: u8,
 }
 
 /// Arguments of `haptop-uav-link`. Without `--config` the `[link]`
@@ -287,6 +295,7 @@ pub fn gs_main() -> ExitCode {
             up_interval_ns: min_interval_ns(a.setpoint_rate_hz),
             feedback_interval_ns: 0,
             map_interval_ns: 0,
+            lanes: usize::from(a.lanes),
         })
     };
     run(BIN, setup)
@@ -327,6 +336,8 @@ pub fn uav_main() -> ExitCode {
             up_interval_ns: 0,
             feedback_interval_ns: min_interval_ns(a.feedback_rate_hz),
             map_interval_ns: min_interval_ns(a.map_rate_hz),
+            // the vehicle listens; the ground's lanes all arrive on it
+            lanes: 1,
         })
     };
     run(BIN, setup)
@@ -344,6 +355,9 @@ struct Setup {
     up_interval_ns: u64,
     feedback_interval_ns: u64,
     map_interval_ns: u64,
+    /// Zenoh sessions to open (`streams::lanes_of`): the ground's
+    /// `--lanes`, 1 on the vehicle.
+    lanes: usize,
 }
 
 fn run(bin: &str, setup: impl FnOnce() -> Result<Setup, String>) -> ExitCode {
@@ -385,7 +399,9 @@ fn run(bin: &str, setup: impl FnOnce() -> Result<Setup, String>) -> ExitCode {
 struct Core {
     bin: String,
     monitor: LinkMonitor,
-    pubs: Vec<Option<zenoh::pubsub::Publisher<'static>>>,
+    /// Per stream, its publishers: one per lane that carries it (empty:
+    /// not this side's stream); a message goes on lane `seq mod len`.
+    pubs: Vec<Vec<zenoh::pubsub::Publisher<'static>>>,
     seqs: [u64; Stream::ALL.len()],
     buf: WireBuf,
     link_pub: Pub<LinkState>,
@@ -398,10 +414,12 @@ impl Core {
     /// stream, the send time now, the body `enc` writes.
     fn send(&mut self, s: Stream, enc: impl FnOnce(&Header, &mut WireBuf) -> usize) {
         let i = stream_index(s);
-        let Some(p) = self.pubs[i].as_ref() else {
+        let lanes = self.pubs[i].len();
+        if lanes == 0 {
             return;
-        };
+        }
         self.seqs[i] += 1;
+        let p = &self.pubs[i][(self.seqs[i] % lanes as u64) as usize];
         let h = Header {
             kind: s.kind(),
             session: self.monitor.session(),
@@ -415,8 +433,7 @@ impl Core {
     }
 
     fn send_heartbeat(&mut self, s: Stream) {
-        let i = stream_index(s);
-        let Some(p) = self.pubs[i].as_ref() else {
+        let Some(p) = self.pubs[stream_index(s)].first() else {
             return;
         };
         let (h, hb) = self.monitor.next_heartbeat(now_ns());
@@ -481,12 +498,17 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
         )?),
     };
 
-    let session = zenoh::open(s.config).wait().map_err(|err| {
-        format!(
-            "cannot open the Zenoh session on {}: {err}",
-            s.endpoint.endpoint
-        )
-    })?;
+    let lanes = s.lanes.clamp(1, crate::streams::MAX_LANES);
+    let mut sessions = Vec::with_capacity(lanes);
+    for lane in 0..lanes {
+        let z = zenoh::open(s.config.clone()).wait().map_err(|err| {
+            format!(
+                "cannot open the Zenoh session (lane {lane} of {lanes}) on {}: {err}",
+                s.endpoint.endpoint
+            )
+        })?;
+        sessions.push(z);
+    }
     let ring = Arc::new(RxRing::new());
     let (sub_key, mine): (String, &[Stream]) = match s.side {
         Side::Ground => (
@@ -504,11 +526,14 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
             ],
         ),
     };
-    let sub = {
+    // What arrives: the vehicle takes every up key on its one session; the
+    // ground subscribes each down stream on the lane(s) that carry it, so
+    // the vehicle routes it there only.
+    let subscribe = |session: &zenoh::Session, key: String| {
         let ring = ring.clone();
         let vid = s.vehicle_id.clone();
         session
-            .declare_subscriber(sub_key.clone())
+            .declare_subscriber(key.clone())
             .callback(move |sample| {
                 let rx = now_ns();
                 let stream = Stream::from_key(&vid, sample.key_expr().as_str())
@@ -528,25 +553,39 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
                 });
             })
             .wait()
-            .map_err(|err| format!("cannot subscribe {sub_key}: {err}"))?
+            .map_err(|err| format!("cannot subscribe {key}: {err}"))
     };
-    let mut pubs: Vec<Option<zenoh::pubsub::Publisher<'static>>> =
-        (0..Stream::ALL.len()).map(|_| None).collect();
+    let mut subs = Vec::new();
+    match s.side {
+        Side::Vehicle => subs.push(subscribe(&sessions[0], sub_key.clone())?),
+        Side::Ground if lanes == 1 => subs.push(subscribe(&sessions[0], sub_key.clone())?),
+        Side::Ground => {
+            for st in Stream::ALL.into_iter().filter(|st| st.dir() == Dir::Down) {
+                for lane in crate::streams::lanes_of(st, lanes) {
+                    subs.push(subscribe(&sessions[lane], st.key(&s.vehicle_id))?);
+                }
+            }
+        }
+    }
+    let mut pubs: Vec<Vec<zenoh::pubsub::Publisher<'static>>> =
+        (0..Stream::ALL.len()).map(|_| Vec::new()).collect();
     for st in mine {
-        let p = session
-            .declare_publisher(st.key(&s.vehicle_id))
-            .congestion_control(CongestionControl::Drop)
-            .priority(st.priority())
-            .express(true)
-            .reliability(Reliability::BestEffort)
-            .wait()
-            .map_err(|err| {
-                format!(
-                    "cannot declare the publisher of {}: {err}",
-                    st.key(&s.vehicle_id)
-                )
-            })?;
-        pubs[stream_index(*st)] = Some(p);
+        for lane in crate::streams::lanes_of(*st, lanes) {
+            let p = sessions[lane]
+                .declare_publisher(st.key(&s.vehicle_id))
+                .congestion_control(CongestionControl::Drop)
+                .priority(st.priority())
+                .express(true)
+                .reliability(Reliability::BestEffort)
+                .wait()
+                .map_err(|err| {
+                    format!(
+                        "cannot declare the publisher of {} on lane {lane}: {err}",
+                        st.key(&s.vehicle_id)
+                    )
+                })?;
+            pubs[stream_index(*st)].push(p);
+        }
     }
     let hb_stream = match s.side {
         Side::Ground => Stream::UpHeartbeat,
@@ -617,7 +656,7 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
                 next_health = advance(next_health, HEALTH_PERIOD_NS, now);
             }
             if now >= next_report {
-                report_links(&core.bin, &session, &mut reported_links);
+                report_links(&core.bin, &sessions, &mut reported_links);
                 next_report = advance(next_report, LINK_REPORT_PERIOD_NS, now);
             }
             notifier.tick(now);
@@ -648,9 +687,11 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
         ring.overwritten(),
         core.send_errors
     );
-    drop(sub);
+    drop(subs);
     core.pubs.clear();
-    let _ = session.close().wait();
+    for z in &sessions {
+        let _ = z.close().wait();
+    }
     drop(io);
     drop(core);
     drop(health_pub);
@@ -668,9 +709,10 @@ fn advance(next: u64, period: u64, now: u64) -> u64 {
 /// Prints the session's Zenoh links when they change (connection,
 /// reconnection): which is reliable/streamed and which is the best-effort
 /// QUIC datagram companion.
-fn report_links(bin: &str, session: &zenoh::Session, last: &mut String) {
-    let links = session.info().links().wait();
-    let mut parts: Vec<String> = links
+fn report_links(bin: &str, sessions: &[zenoh::Session], last: &mut String) {
+    let mut parts: Vec<String> = sessions
+        .iter()
+        .flat_map(|z| z.info().links().wait())
         .map(|l: zenoh::session::Link| {
             format!(
                 "{} -> {} [{}, {}, mtu {}, peer {}]",

@@ -109,6 +109,51 @@ impl Stream {
     }
 }
 
+/// Default number of lanes (`haptop-gs-link --lanes`).
+pub const DEFAULT_LANES: usize = 4;
+/// Most lanes.
+pub const MAX_LANES: usize = 8;
+
+/// The lanes of the ground link that carry stream `s`, out of `lanes`
+/// Zenoh sessions (each its own QUIC connection to the vehicle).
+///
+/// Why lanes: QUIC's loss-based congestion control (quinn's Cubic, which
+/// Zenoh does not let us configure) reads WiFi's random loss as
+/// congestion and holds each connection's window at its minimum of two
+/// MTUs, and quinn sends only while a whole MTU still fits, so a connection
+/// carries about one MTU (~1.4 kB) per round trip. At a 40-60 ms RTT that
+/// is 24-36 kB/s per direction, less than the 200 Hz setpoints plus the
+/// feedback need: the rest queues and arrives late. Each lane has its own
+/// window, so the streams are spread over them:
+///
+/// - lane 0: both heartbeats (liveness, clock sync, RTT) and the
+///   supervisor state;
+/// - the setpoints: round robin over lanes 1.. (each lane gets every
+///   `(lanes-1)`-th setpoint; the vehicle keeps the newest, as with
+///   reordering by jitter);
+/// - vehicle state, trajectory setpoint and obstacle map: one lane each,
+///   `1 + k mod (lanes-1)`: the vehicle's single session routes each key
+///   only to the lane that subscribed to it.
+///
+/// With one lane everything is on lane 0 (the vehicle side has one).
+pub fn lanes_of(s: Stream, lanes: usize) -> core::ops::Range<usize> {
+    let lanes = lanes.clamp(1, MAX_LANES);
+    if lanes == 1 {
+        return 0..1;
+    }
+    let one = |k: usize| {
+        let l = 1 + k % (lanes - 1);
+        l..l + 1
+    };
+    match s {
+        Stream::UpHeartbeat | Stream::DownHeartbeat | Stream::DownSupervisor => 0..1,
+        Stream::UpSetpoint => 1..lanes,
+        Stream::DownVehicleState => one(0),
+        Stream::DownTrajectory => one(1),
+        Stream::DownMap => one(2),
+    }
+}
+
 /// `haptop/<id>/up/**`: every ground → vehicle key.
 pub fn up_all(vehicle_id: &str) -> String {
     format!("haptop/{vehicle_id}/up/**")
@@ -171,6 +216,34 @@ mod tests {
         assert_eq!(down_all("x"), "haptop/x/down/**");
         assert_eq!(ground_cn("uav1"), "haptop-gs-uav1");
         assert_eq!(vehicle_cn("uav1"), "haptop-uav-uav1");
+    }
+
+    #[test]
+    fn lanes_spread_the_setpoints_and_keep_liveness_on_lane_0() {
+        // one lane: everything on it
+        for s in Stream::ALL {
+            assert_eq!(lanes_of(s, 1), 0..1);
+            assert_eq!(lanes_of(s, 0), 0..1, "0 is taken as 1");
+        }
+        // four lanes: heartbeats and supervisor on 0, setpoints on 1..4,
+        // one down data stream per lane
+        assert_eq!(lanes_of(Stream::UpHeartbeat, 4), 0..1);
+        assert_eq!(lanes_of(Stream::DownHeartbeat, 4), 0..1);
+        assert_eq!(lanes_of(Stream::DownSupervisor, 4), 0..1);
+        assert_eq!(lanes_of(Stream::UpSetpoint, 4), 1..4);
+        assert_eq!(lanes_of(Stream::DownVehicleState, 4), 1..2);
+        assert_eq!(lanes_of(Stream::DownTrajectory, 4), 2..3);
+        assert_eq!(lanes_of(Stream::DownMap, 4), 3..4);
+        // two lanes: all data on lane 1
+        assert_eq!(lanes_of(Stream::UpSetpoint, 2), 1..2);
+        assert_eq!(lanes_of(Stream::DownMap, 2), 1..2);
+        // every stream has a lane, inside the range, for any count
+        for n in 1..=MAX_LANES + 2 {
+            for s in Stream::ALL {
+                let r = lanes_of(s, n);
+                assert!(!r.is_empty() && r.end <= n.clamp(1, MAX_LANES), "{s:?} {n}");
+            }
+        }
     }
 
     #[test]

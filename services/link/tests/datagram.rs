@@ -94,61 +94,91 @@ struct LossyProxy {
     stop: Arc<AtomicBool>,
     dropping: Arc<AtomicBool>,
     dropped: Arc<AtomicU64>,
-    threads: Vec<std::thread::JoinHandle<()>>,
+    /// Datagrams forwarded upstream, per client address (lane).
+    up: Arc<std::sync::Mutex<std::collections::HashMap<SocketAddr, u64>>>,
+    threads: Arc<std::sync::Mutex<Vec<std::thread::JoinHandle<()>>>>,
+}
+
+/// Drops `per_mille` of the datagrams while `dropping`: xorshift, so a run
+/// repeats.
+fn lossy(x: &mut u64, dropping: &AtomicBool, per_mille: u64, dropped: &AtomicU64) -> bool {
+    *x ^= *x << 13;
+    *x ^= *x >> 7;
+    *x ^= *x << 17;
+    if dropping.load(Ordering::Relaxed) && *x % 1000 < per_mille {
+        dropped.fetch_add(1, Ordering::Relaxed);
+        return true;
+    }
+    false
 }
 
 impl LossyProxy {
+    /// A UDP proxy in front of `upstream_port`. Every client address (the
+    /// ground link opens one QUIC connection per lane) gets its own
+    /// upstream socket, so the vehicle sees each as its own peer.
     fn start(upstream_port: u16, drop_per_mille: u64) -> LossyProxy {
         let front = UdpSocket::bind("127.0.0.1:0").unwrap();
         let port = front.local_addr().unwrap().port();
-        let back = UdpSocket::bind("127.0.0.1:0").unwrap();
-        back.connect(("127.0.0.1", upstream_port)).unwrap();
-        for s in [&front, &back] {
-            s.set_read_timeout(Some(Duration::from_millis(50))).unwrap();
-        }
+        front
+            .set_read_timeout(Some(Duration::from_millis(50)))
+            .unwrap();
         let front = Arc::new(front);
-        let back = Arc::new(back);
-        let client: Arc<std::sync::Mutex<Option<SocketAddr>>> = Arc::default();
         let stop = Arc::new(AtomicBool::new(false));
         let dropping = Arc::new(AtomicBool::new(false));
         let dropped = Arc::new(AtomicU64::new(0));
-        let mut threads = Vec::new();
-        for dir in 0..2 {
-            let (front, back, client) = (front.clone(), back.clone(), client.clone());
-            let (stop, dropping, dropped) = (stop.clone(), dropping.clone(), dropped.clone());
-            threads.push(std::thread::spawn(move || {
-                let mut x: u64 = 0x9E37_79B9_7F4A_7C15 ^ dir;
-                let mut buf = [0u8; 65536];
-                while !stop.load(Ordering::Relaxed) {
-                    let r = if dir == 0 {
-                        front.recv_from(&mut buf).map(|(n, a)| {
-                            *client.lock().unwrap() = Some(a);
-                            n
-                        })
-                    } else {
-                        back.recv(&mut buf)
-                    };
-                    let Ok(n) = r else { continue };
-                    x ^= x << 13;
-                    x ^= x >> 7;
-                    x ^= x << 17;
-                    if dropping.load(Ordering::Relaxed) && x % 1000 < drop_per_mille {
-                        dropped.fetch_add(1, Ordering::Relaxed);
-                        continue;
-                    }
-                    if dir == 0 {
-                        let _ = back.send(&buf[..n]);
-                    } else if let Some(a) = *client.lock().unwrap() {
-                        let _ = front.send_to(&buf[..n], a);
-                    }
+        let threads: Arc<std::sync::Mutex<Vec<std::thread::JoinHandle<()>>>> = Arc::default();
+        let up: Arc<std::sync::Mutex<std::collections::HashMap<SocketAddr, u64>>> = Arc::default();
+        let (st, dr, dd, th, upc) = (
+            stop.clone(),
+            dropping.clone(),
+            dropped.clone(),
+            threads.clone(),
+            up.clone(),
+        );
+        let front_thread = std::thread::spawn(move || {
+            let mut clients: std::collections::HashMap<SocketAddr, Arc<UdpSocket>> =
+                Default::default();
+            let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+            let mut buf = [0u8; 65536];
+            while !st.load(Ordering::Relaxed) {
+                let Ok((n, from)) = front.recv_from(&mut buf) else {
+                    continue;
+                };
+                let back = clients
+                    .entry(from)
+                    .or_insert_with(|| {
+                        let back = UdpSocket::bind("127.0.0.1:0").unwrap();
+                        back.connect(("127.0.0.1", upstream_port)).unwrap();
+                        back.set_read_timeout(Some(Duration::from_millis(50)))
+                            .unwrap();
+                        let back = Arc::new(back);
+                        let (b, f) = (back.clone(), front.clone());
+                        let (st, dr, dd) = (st.clone(), dr.clone(), dd.clone());
+                        th.lock().unwrap().push(std::thread::spawn(move || {
+                            let mut x: u64 = 0x2545_F491_4F6C_DD1D ^ u64::from(from.port());
+                            let mut buf = [0u8; 65536];
+                            while !st.load(Ordering::Relaxed) {
+                                let Ok(n) = b.recv(&mut buf) else { continue };
+                                if !lossy(&mut x, &dr, drop_per_mille, &dd) {
+                                    let _ = f.send_to(&buf[..n], from);
+                                }
+                            }
+                        }));
+                        back
+                    })
+                    .clone();
+                if !lossy(&mut x, &dr, drop_per_mille, &dd) && back.send(&buf[..n]).is_ok() {
+                    *upc.lock().unwrap().entry(from).or_insert(0) += 1;
                 }
-            }));
-        }
+            }
+        });
+        threads.lock().unwrap().push(front_thread);
         LossyProxy {
             port,
             stop,
             dropping,
             dropped,
+            up,
             threads,
         }
     }
@@ -157,7 +187,8 @@ impl LossyProxy {
 impl Drop for LossyProxy {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
-        for t in self.threads.drain(..) {
+        let threads: Vec<_> = self.threads.lock().unwrap().drain(..).collect();
+        for t in threads {
             let _ = t.join();
         }
     }
@@ -222,6 +253,71 @@ fn lost_packets_are_gaps_not_retransmissions() {
         "no sequence gap under 20 % packet loss: the messages were retransmitted (not datagrams)"
     );
     assert!(forwarded > 0, "no setpoint got through the lossy path");
+    assert!(gs.stop().success());
+    assert!(uav.stop().success());
+}
+
+/// The ground link's lanes (`streams::lanes_of`): with the default 4, the
+/// ground opens four QUIC connections (four client addresses at the
+/// proxy), lane 0 carries the heartbeats and lanes 1-3 share the 200 Hz
+/// setpoints, so no connection carries more than about a third of them.
+#[test]
+fn the_setpoints_are_spread_over_the_ground_links_lanes() {
+    let tmp = TempDir::new("lanes");
+    let keys_dir = tmp.path().join("keys");
+    keys::generate(&keys_dir, VID, &[], false).unwrap();
+    let gdom = Domain::new("lanes_g");
+    let vdom = Domain::new("lanes_v");
+    let port = free_udp_port();
+    let proxy = LossyProxy::start(port, 0);
+    let mut uav = uav_link(&vdom, port, &keys_dir, tmp.path(), "l");
+    let mut gs = gs_link(&gdom, proxy.port, &keys_dir, tmp.path(), "l");
+    let gnode = gdom.node("lanes-ground");
+    let vnode = vdom.node("lanes-vehicle");
+    let mut sp_pub = Pub::<JoystickSetpoint>::new(&gnode).unwrap();
+    let mut v_ls = LinkWatch::new(&vnode);
+    v_ls.wait(now_ns(), Duration::from_secs(30), |l| {
+        l.synced == 1 && l.peer_ok == 1
+    })
+    .unwrap_or_else(|| {
+        panic!(
+            "link never came up; uav:\n{}\ngs:\n{}",
+            uav.log_text(),
+            gs.log_text()
+        )
+    });
+    let before = v_ls.latest().unwrap();
+    let counts_before = proxy.up.lock().unwrap().clone();
+    let start = Instant::now();
+    let mut k = 0u64;
+    while start.elapsed() < Duration::from_millis(2000) {
+        k += 1;
+        let mut s = setpoint_of(k);
+        sp_pub.publish(&mut s).unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let after = v_ls
+        .wait(now_ns(), Duration::from_secs(10), |_| true)
+        .unwrap();
+    let counts = proxy.up.lock().unwrap().clone();
+    let mut per_lane: Vec<u64> = counts
+        .iter()
+        .map(|(a, n)| n - counts_before.get(a).copied().unwrap_or(0))
+        .collect();
+    per_lane.sort_unstable();
+    let total: u64 = per_lane.iter().sum();
+    let forwarded = after.setpoints - before.setpoints;
+    eprintln!(
+        "lanes: {} client addresses, up datagrams per lane {per_lane:?} (total {total}); {k} setpoints published, {forwarded} forwarded by the vehicle",
+        counts.len()
+    );
+    assert_eq!(counts.len(), link::streams::DEFAULT_LANES, "{counts:?}");
+    assert!(forwarded * 10 >= k * 9, "{forwarded} of {k} setpoints");
+    // no lane carries the bulk: the busiest has less than half the datagrams
+    let busiest = *per_lane.last().unwrap();
+    assert!(busiest * 2 < total, "{per_lane:?}");
+    // and the three setpoint lanes each carried a real share
+    assert!(per_lane[1] * 6 > total, "{per_lane:?}");
     assert!(gs.stop().success());
     assert!(uav.stop().success());
 }
