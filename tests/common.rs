@@ -84,12 +84,25 @@ impl Flight {
 
     /// The same with another `haptop` executable (whose directory holds the
     /// service binaries it starts).
+    ///
+    /// Without a `--link…` or `--keys` flag in `extra` the flight is
+    /// `--one-domain` (both sides in the vehicle's domain, no link): the
+    /// supervisor's and the devices' tests judge those parts alone;
+    /// `tests/link.rs` flies the two domains over the link.
     pub fn start_exe(&self, exe: &Path, scenario: &str, extra: &[&str]) -> Child {
+        let linked = extra
+            .iter()
+            .any(|a| a.starts_with("--link") || *a == "--keys");
         Command::new(exe)
             .args(["sim", scenario, "--quiet", "--out"])
             .arg(&self.out)
             .arg("--vehicle-domain")
             .arg(&self.domain)
+            .args(if linked {
+                &[][..]
+            } else {
+                &["--one-domain"][..]
+            })
             .args(extra)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())

@@ -26,7 +26,7 @@ fn fly(f: &Flight, scenario: &str, must_pass: bool) -> (Value, Vec<String>) {
     // binaries were built once by bin_dir(); a rebuild by `haptop` itself
     // (other sources changing meanwhile) would eat into the flight's start.
     let mut child = std::process::Command::new(haptop())
-        .args(["sim", scenario, "--quiet", "--out"])
+        .args(["sim", scenario, "--quiet", "--one-domain", "--out"])
         .arg(&f.out)
         .arg("--vehicle-domain")
         .arg(&f.domain)

@@ -62,15 +62,22 @@ enum Cmd {
         #[arg(long)]
         vehicle_domain: Option<String>,
         /// iceoryx2 domain of the ground-station processes [default: from
-        /// --config, else the vehicle's; with --link, the vehicle's + "gs_"].
-        /// A domain other than the vehicle's is joined to it only by the
-        /// WiFi link (the `gs-link` and `uav-link` processes over Zenoh).
+        /// --config, else the vehicle's + "gs_"; with --one-domain, the
+        /// vehicle's]. A domain other than the vehicle's is joined to it
+        /// only by the WiFi link (the `gs-link` and `uav-link` processes
+        /// over Zenoh).
         #[arg(long)]
         ground_domain: Option<String>,
-        /// Fly with the ground station in its own domain, joined to the
-        /// vehicle only by the Zenoh link (mTLS over QUIC on loopback).
-        #[arg(long)]
+        /// The ground station in its own domain, joined to the vehicle only
+        /// by the Zenoh link (mTLS over QUIC on loopback): the default, as
+        /// on the two real hosts. Kept for scripts that ask for it.
+        #[arg(long, conflicts_with = "one_domain")]
         link: bool,
+        /// Both sides in the vehicle's domain, no link: the ground-station
+        /// processes talk to the vehicle's over iceoryx2 directly (a bench
+        /// setup, e.g. to judge the supervisor without the WiFi link).
+        #[arg(long, conflicts_with_all = ["link", "link_impair", "link_partition", "keys"])]
+        one_domain: bool,
         /// Impair the link with `haptop netem` between its two ends
         /// (implies --link): `loss=0.1,delay_ms=20,jitter_ms=10`
         /// (keys: loss [1], burst_len [datagrams], delay_ms, jitter_ms [ms]).
@@ -192,6 +199,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             vehicle_domain,
             ground_domain,
             link,
+            one_domain,
             link_impair,
             link_partition,
             keys,
@@ -224,7 +232,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     impair: link_impair,
                     partitions: link_partition,
                 };
-                let want_link = link || link_args.proxied() || link_args.keys.is_some();
+                let _ = link; // the default; only --one-domain turns it off
+                let want_link = !one_domain;
                 let (vehicle, ground) =
                     flight_domains(config.as_deref(), vehicle_domain, ground_domain, want_link)?;
                 if link_args.proxied() && vehicle == ground {
@@ -293,9 +302,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
 }
 
 /// The iceoryx2 domains of a flight: the flags, else the configuration's
-/// `[domains]`, else the defaults (both sides in the vehicle's domain; with
-/// `link`, the ground in the vehicle's + `gs_`). Two different domains are
-/// joined by the WiFi link.
+/// `[domains]`, else the defaults (with `link`, the ground in the vehicle's
+/// domain name followed by `gs_`; without, both sides in the vehicle's
+/// domain). Two different domains are joined by the WiFi link.
 fn flight_domains(
     config: Option<&std::path::Path>,
     vehicle: Option<String>,
@@ -320,8 +329,9 @@ fn flight_domains(
         });
     if link && ground == vehicle {
         bail!(
-            "--link needs the ground station in a domain of its own, but both are {vehicle:?}; \
-             give --ground-domain (or [domains] ground_prefix) another prefix"
+            "the link needs the ground station in a domain of its own, but both are {vehicle:?}; \
+             give --ground-domain (or [domains] ground_prefix) another prefix, or fly with \
+             --one-domain (no link)"
         );
     }
     Ok((vehicle, ground))
