@@ -194,20 +194,36 @@ impl Drop for LossyProxy {
     }
 }
 
-#[test]
-fn lost_packets_are_gaps_not_retransmissions() {
-    let tmp = TempDir::new("dgram");
+/// Both link processes in their own domains, the ground connecting
+/// through a [`LossyProxy`] that drops `drop_per_mille` once `dropping`
+/// is set; returned once the vehicle link is synced with a live peer.
+/// Field order is drop order: ports, nodes, processes, proxy, domains.
+struct Rig {
+    sp_pub: Pub<JoystickSetpoint>,
+    v_ls: LinkWatch,
+    _gnode: haptop_runtime::IpcNode,
+    _vnode: haptop_runtime::IpcNode,
+    uav: Proc,
+    gs: Proc,
+    proxy: LossyProxy,
+    _gdom: Domain,
+    _vdom: Domain,
+    _tmp: TempDir,
+}
+
+fn rig(tag: &str, drop_per_mille: u64) -> Rig {
+    let tmp = TempDir::new(tag);
     let keys_dir = tmp.path().join("keys");
     keys::generate(&keys_dir, VID, &[], false).unwrap();
-    let gdom = Domain::new("dgram_g");
-    let vdom = Domain::new("dgram_v");
+    let gdom = Domain::new(&format!("{tag}_g"));
+    let vdom = Domain::new(&format!("{tag}_v"));
     let port = free_udp_port();
-    let proxy = LossyProxy::start(port, 200);
-    let mut uav = uav_link(&vdom, port, &keys_dir, tmp.path(), "d");
-    let mut gs = gs_link(&gdom, proxy.port, &keys_dir, tmp.path(), "d");
-    let gnode = gdom.node("dgram-ground");
-    let vnode = vdom.node("dgram-vehicle");
-    let mut sp_pub = Pub::<JoystickSetpoint>::new(&gnode).unwrap();
+    let proxy = LossyProxy::start(port, drop_per_mille);
+    let uav = uav_link(&vdom, port, &keys_dir, tmp.path(), tag);
+    let gs = gs_link(&gdom, proxy.port, &keys_dir, tmp.path(), tag);
+    let gnode = gdom.node(&format!("{tag}-ground"));
+    let vnode = vdom.node(&format!("{tag}-vehicle"));
+    let sp_pub = Pub::<JoystickSetpoint>::new(&gnode).unwrap();
     let mut v_ls = LinkWatch::new(&vnode);
     v_ls.wait(now_ns(), Duration::from_secs(30), |l| {
         l.synced == 1 && l.peer_ok == 1
@@ -219,6 +235,33 @@ fn lost_packets_are_gaps_not_retransmissions() {
             gs.log_text()
         )
     });
+    Rig {
+        sp_pub,
+        v_ls,
+        _gnode: gnode,
+        _vnode: vnode,
+        uav,
+        gs,
+        proxy,
+        _gdom: gdom,
+        _vdom: vdom,
+        _tmp: tmp,
+    }
+}
+
+#[test]
+fn lost_packets_are_gaps_not_retransmissions() {
+    // bound by reference: the rig (its domains, its log directory) lives
+    // to the end of the test
+    let mut r = rig("dgram", 200);
+    let Rig {
+        sp_pub,
+        v_ls,
+        uav,
+        gs,
+        proxy,
+        ..
+    } = &mut r;
 
     // 20 % of the packets dropped, both ways, for 1.5 s of 1 kHz setpoints
     let before = v_ls.latest().unwrap();
@@ -263,29 +306,17 @@ fn lost_packets_are_gaps_not_retransmissions() {
 /// setpoints, so no connection carries more than about a third of them.
 #[test]
 fn the_setpoints_are_spread_over_the_ground_links_lanes() {
-    let tmp = TempDir::new("lanes");
-    let keys_dir = tmp.path().join("keys");
-    keys::generate(&keys_dir, VID, &[], false).unwrap();
-    let gdom = Domain::new("lanes_g");
-    let vdom = Domain::new("lanes_v");
-    let port = free_udp_port();
-    let proxy = LossyProxy::start(port, 0);
-    let mut uav = uav_link(&vdom, port, &keys_dir, tmp.path(), "l");
-    let mut gs = gs_link(&gdom, proxy.port, &keys_dir, tmp.path(), "l");
-    let gnode = gdom.node("lanes-ground");
-    let vnode = vdom.node("lanes-vehicle");
-    let mut sp_pub = Pub::<JoystickSetpoint>::new(&gnode).unwrap();
-    let mut v_ls = LinkWatch::new(&vnode);
-    v_ls.wait(now_ns(), Duration::from_secs(30), |l| {
-        l.synced == 1 && l.peer_ok == 1
-    })
-    .unwrap_or_else(|| {
-        panic!(
-            "link never came up; uav:\n{}\ngs:\n{}",
-            uav.log_text(),
-            gs.log_text()
-        )
-    });
+    // bound by reference: the rig (its domains, its log directory) lives
+    // to the end of the test
+    let mut r = rig("lanes", 0);
+    let Rig {
+        sp_pub,
+        v_ls,
+        uav,
+        gs,
+        proxy,
+        ..
+    } = &mut r;
     let before = v_ls.latest().unwrap();
     let counts_before = proxy.up.lock().unwrap().clone();
     let start = Instant::now();
