@@ -93,8 +93,14 @@ impl Flight {
         let linked = extra
             .iter()
             .any(|a| a.starts_with("--link") || *a == "--keys");
-        Command::new(exe)
-            .args(["sim", scenario, "--quiet", "--out"])
+        let mut cmd = Command::new(exe);
+        if exe != haptop() {
+            // A copied `haptop` flies the binaries next to it: under cargo
+            // (CARGO set) it would otherwise rebuild the workspace in the
+            // profile its directory is not named after.
+            cmd.env_remove("CARGO");
+        }
+        cmd.args(["sim", scenario, "--quiet", "--out"])
             .arg(&self.out)
             .arg("--vehicle-domain")
             .arg(&self.domain)
