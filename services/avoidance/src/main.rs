@@ -48,8 +48,11 @@ pub struct AvoidanceShell {
     scan: Sub<LaserScan>,
     /// Woken by the laser driver right after each scan
     /// (`ipc_types::LASER_SCAN_READY`): the scan is projected and v_ob
-    /// published at once, not at the next 10 ms deadline.
-    scan_ready: WakeListener,
+    /// published at once, not at the next 10 ms deadline. `None` when the
+    /// event could not be joined (warned once): avoidance then flies on at
+    /// its deadlines only, as a flight service must not refuse to fly over
+    /// a latency optimisation.
+    scan_ready: Option<WakeListener>,
     vehicle: Sub<VehicleState>,
     setpoint: Sub<TrajectorySetpoint>,
     joystick: Sub<JoystickSetpoint>,
@@ -70,7 +73,15 @@ impl AvoidanceShell {
         let e = |e: haptop_runtime::Error| e.to_string();
         Ok(Self {
             scan: Sub::new(node).map_err(e)?,
-            scan_ready: WakeListener::new(node, &LASER_SCAN_READY).map_err(e)?,
+            scan_ready: match WakeListener::new(node, &LASER_SCAN_READY) {
+                Ok(l) => Some(l),
+                Err(err) => {
+                    haptop_runtime::log::warn!(
+                        "avoidance: no scan-ready event ({err}): each scan waits for the next 10 ms deadline"
+                    );
+                    None
+                }
+            },
             vehicle: Sub::new(node).map_err(e)?,
             setpoint: Sub::new(node).map_err(e)?,
             joystick: Sub::new(node).map_err(e)?,
@@ -131,11 +142,11 @@ impl ServiceShell for AvoidanceShell {
     }
 
     fn wake_fd(&self) -> Option<i32> {
-        Some(self.scan_ready.fd())
+        self.scan_ready.as_ref().map(WakeListener::fd)
     }
 
     fn drain_wake(&mut self) -> u64 {
-        self.scan_ready.drain()
+        self.scan_ready.as_mut().map_or(0, WakeListener::drain)
     }
 }
 
@@ -483,6 +494,21 @@ mod tests {
         w.scan.publish_stamped(&mut bad).expect("pub");
         sh.cycle(t5);
         assert_eq!(w.out().scan_t_ns, 0);
+    }
+
+    #[test]
+    fn wakes_on_the_scan_event_and_flies_on_without_it() {
+        let (_g, sh, _w, node) = setup("wake");
+        assert!(sh.wake_fd().is_some(), "joined the scan-ready event");
+        // every other listener slot taken: a second shell cannot join the
+        // event, and still starts (deadline-driven only)
+        let slots = LASER_SCAN_READY.max_listeners - 1;
+        let _taken: Vec<_> = (0..slots)
+            .map(|_| WakeListener::new(&node, &LASER_SCAN_READY).expect("slot"))
+            .collect();
+        let mut late = AvoidanceShell::new(&node, AvoidParams::default()).expect("shell");
+        assert_eq!(late.wake_fd(), None);
+        assert_eq!(late.drain_wake(), 0);
     }
 
     #[test]
