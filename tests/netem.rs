@@ -96,6 +96,8 @@ fn netem_loses_delays_and_partitions_as_asked() {
         .spawn()
         .expect("haptop netem");
     let pid = proxy.id();
+    // a failed assertion below must not leave the proxy running
+    let _reap = ReapOnDrop(pid as i32);
     std::thread::sleep(Duration::from_millis(300));
     // The proxy stands for the WiFi: SCHED_FIFO above every haptop loop,
     // so a busy host does not add delay the impairment did not ask for.
@@ -189,5 +191,23 @@ fn netem_refuses_bad_arguments_clearly() {
         assert!(!out.status.success(), "{args:?} accepted");
         let e = String::from_utf8_lossy(&out.stderr);
         assert!(e.contains(why), "{args:?}: {e}");
+    }
+}
+
+/// Kills and reaps the child `pid` if it is still running when dropped
+/// (a panicking test); once the test reaped it, `waitpid` finds no such
+/// child and nothing is signalled (an unreaped pid cannot be reused).
+struct ReapOnDrop(i32);
+
+impl Drop for ReapOnDrop {
+    fn drop(&mut self) {
+        // SAFETY: plain syscalls on our own child's pid.
+        unsafe {
+            let mut st = 0;
+            if libc::waitpid(self.0, &mut st, libc::WNOHANG) == 0 {
+                libc::kill(self.0, libc::SIGKILL);
+                libc::waitpid(self.0, &mut st, 0);
+            }
+        }
     }
 }
