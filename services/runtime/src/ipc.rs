@@ -47,8 +47,8 @@ pub type IpcNode = Node<RtIpc>;
 pub const FUTURE_TOLERANCE_NS: u64 = 2_000_000;
 
 /// How long `Pub::new` / `Sub::new` retry a transient open/create race.
-const OPEN_RETRY_TOTAL_MS: u64 = 1_000;
-const OPEN_RETRY_STEP_MS: u64 = 10;
+pub(crate) const OPEN_RETRY_TOTAL_MS: u64 = 1_000;
+pub(crate) const OPEN_RETRY_STEP_MS: u64 = 10;
 /// How long the cleanup of one dead node may wait for a concurrent cleaner.
 const CLEANUP_TIMEOUT_MS: u64 = 500;
 

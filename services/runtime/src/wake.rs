@@ -18,7 +18,7 @@
 //! once, inside iceoryx2, when the set of listeners changed (a consumer
 //! restarted).
 
-use crate::ipc::{Error, IpcNode};
+use crate::ipc::{Error, IpcNode, OPEN_RETRY_STEP_MS, OPEN_RETRY_TOTAL_MS};
 use crate::now_ns;
 use crate::periodic::sleep_until_ns;
 use crate::rt_service::RtIpc;
@@ -44,10 +44,9 @@ fn open_event(node: &IpcNode, ev: &EventTopic) -> Result<EventFactory<RtIpc>, Er
             Ok(f) => return Ok(f),
             // A concurrent create/teardown of the same service: retry a
             // little, as the pub-sub services do.
-            Err(e) if waited_ms < 1_000 => {
-                let _ = e;
-                std::thread::sleep(std::time::Duration::from_millis(10));
-                waited_ms += 10;
+            Err(_) if waited_ms < OPEN_RETRY_TOTAL_MS => {
+                std::thread::sleep(std::time::Duration::from_millis(OPEN_RETRY_STEP_MS));
+                waited_ms += OPEN_RETRY_STEP_MS;
             }
             Err(e) => return Err(Error::Config(format!("event {}: {e:?}", ev.name))),
         }
