@@ -330,9 +330,12 @@ pub fn svg(loops: &[LoopRow], reference: &serde_json::Value) -> String {
             r.period_us
         );
         let ours = [r.wake_p50_us, r.wake_p99_us, r.wake_p999_us, r.wake_max_us];
+        let prio = ipc_types::service_by_name(&r.service).map(|(_, s)| u64::from(s.rt_priority));
         let cyc = runs
             .iter()
-            .find(|c| c["period_us"].as_u64() == Some(r.period_us))
+            .find(|c| {
+                c["period_us"].as_u64() == Some(r.period_us) && c["priority"].as_u64() == prio
+            })
             .map(|c| {
                 [
                     c["p50_us"].as_f64().unwrap_or(0.0),
@@ -510,9 +513,10 @@ fn print_table(rep: &JitterReport, note: &str) {
     }
     for c in rep.reference["runs"].as_array().into_iter().flatten() {
         println!(
-            "  cyclictest  period {:>6} us prio {:>2}: p50 {:>6.1} p99 {:>7.1} p99.9 {:>7.1} max {:>8.1} us, {} of {} wake-ups >= 1 period late",
+            "  cyclictest  period {:>6} us prio {:>2} cpu {:>2}: p50 {:>6.1} p99 {:>7.1} p99.9 {:>7.1} max {:>8.1} us, {} of {} wake-ups >= 1 period late",
             c["period_us"],
             c["priority"],
+            c["cpu"].as_u64().map_or("-".to_string(), |n| n.to_string()),
             c["p50_us"].as_f64().unwrap_or(0.0),
             c["p99_us"].as_f64().unwrap_or(0.0),
             c["p999_us"].as_f64().unwrap_or(0.0),
@@ -553,6 +557,10 @@ pub fn run(a: JitterArgs) -> Result<ExitCode> {
     std::fs::write(&scenario, hover_scenario_toml(a.duration))
         .with_context(|| format!("writing {}", scenario.display()))?;
     let domain = format!("haptop_jitter_{}_", std::process::id());
+    // Write back what earlier work left dirty (a build just before, say)
+    // now, so its disk interrupts do not land in the measurement.
+    // SAFETY: sync(2) takes no arguments and cannot fail.
+    unsafe { libc::sync() };
     // The load outlives the flight's start-up and shutdown.
     let (load, load_desc) = start_load(a.load, a.duration + 10.0)?;
     let r = crate::spawn::run(&crate::spawn::SpawnArgs {

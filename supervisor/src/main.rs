@@ -539,8 +539,9 @@ fn print_health(h: &serde_json::Value) {
     }
     for r in h["reference"]["runs"].as_array().into_iter().flatten() {
         println!(
-            "  cyclictest  period {:>6} us prio {:>2}: p50 {:>6.1} p99 {:>7.1} p99.9 {:>7.1} max {:>8.1} us",
+            "  cyclictest  period {:>6} us prio {:>2} cpu {:>2}: p50 {:>6.1} p99 {:>7.1} p99.9 {:>7.1} max {:>8.1} us",
             r["period_us"], r["priority"],
+            r["cpu"].as_u64().map_or("-".to_string(), |n| n.to_string()),
             r["p50_us"].as_f64().unwrap_or(0.0),
             r["p99_us"].as_f64().unwrap_or(0.0),
             r["p999_us"].as_f64().unwrap_or(0.0),

@@ -1,6 +1,12 @@
 //! The machine's own wake-up latency limit, measured in the same run:
-//! `cyclictest` (rt-tests) at each loop's SCHED_FIFO priority and period.
-//! Latency figures of our loops are only meaningful next to it.
+//! `cyclictest` (rt-tests) at each loop's SCHED_FIFO priority and period,
+//! pinned to the loop's CPU. Latency figures of our loops are only
+//! meaningful next to it.
+//!
+//! The pinning matters: a loop pinned to CPU 1 waits behind whatever runs
+//! there at a higher priority (on the test rig, the world simulator), and
+//! an unpinned cyclictest thread would be pushed to the other CPU by the
+//! RT scheduler instead and measure a limit the loop cannot have.
 
 use serde::Serialize;
 use std::process::{Child, Command, Stdio};
@@ -13,6 +19,9 @@ const HIST_US: u32 = 20_000;
 pub struct CyclicResult {
     pub period_us: u64,
     pub priority: u8,
+    /// The CPU it was pinned to (`cyclictest -a`); `None` = unpinned (the
+    /// loop's CPU does not exist on this machine).
+    pub cpu: Option<usize>,
     pub cycles: u64,
     pub p50_us: f64,
     pub p99_us: f64,
@@ -34,24 +43,43 @@ pub struct Reference {
 }
 
 impl Reference {
-    /// The run at this loop period, if any.
-    pub fn at_period(&self, period_us: u64) -> Option<&CyclicResult> {
-        self.runs.iter().find(|r| r.period_us == period_us)
+    /// The run at this loop's period and priority, if any.
+    pub fn for_loop(&self, period_us: u64, priority: u8) -> Option<&CyclicResult> {
+        self.runs
+            .iter()
+            .find(|r| r.period_us == period_us && r.priority == priority)
     }
+}
+
+/// What one cyclictest thread imitates: a loop's period, SCHED_FIFO
+/// priority and CPU.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub struct Contract {
+    pub period_us: u64,
+    pub priority: u8,
+    /// `None` = leave it unpinned.
+    pub cpu: Option<usize>,
 }
 
 /// Running cyclictest processes.
 pub struct Running {
-    children: Vec<(u64, u8, Child)>,
+    children: Vec<(Contract, Child)>,
     note: String,
 }
 
-/// Distinct (period, priority) pairs of the flight loops.
-fn loop_contracts() -> Vec<(u64, u8)> {
-    let mut v: Vec<(u64, u8)> = ipc_types::SERVICES
+/// Distinct contracts of the flight loops, each pinned to the loop's CPU
+/// when this machine has it (the loops fall back to unpinned otherwise,
+/// `rt::apply`).
+fn loop_contracts() -> Vec<Contract> {
+    let n_cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let mut v: Vec<Contract> = ipc_types::SERVICES
         .iter()
         .filter(|s| s.side != ipc_types::Side::World && s.period_us > 0)
-        .map(|s| (s.period_us, s.rt_priority))
+        .map(|s| Contract {
+            period_us: s.period_us,
+            priority: s.rt_priority,
+            cpu: (s.cpu < n_cpus).then_some(s.cpu),
+        })
         .collect();
     v.sort();
     v.dedup();
@@ -63,8 +91,8 @@ pub fn start(duration_s: f64) -> Running {
     start_for(&loop_contracts(), duration_s)
 }
 
-/// Starts cyclictest for the given (period µs, priority) pairs.
-pub fn start_for(contracts: &[(u64, u8)], duration_s: f64) -> Running {
+/// Starts one cyclictest per contract.
+pub fn start_for(contracts: &[Contract], duration_s: f64) -> Running {
     let mut children = Vec::new();
     let mut note = String::new();
     if Command::new("cyclictest")
@@ -81,19 +109,23 @@ pub fn start_for(contracts: &[(u64, u8)], duration_s: f64) -> Running {
         };
     }
     let secs = duration_s.ceil().max(1.0) as u64;
-    for &(period_us, prio) in contracts {
-        let r = Command::new("cyclictest")
-            .args(["-q", "-m", "--policy=fifo"])
-            .arg(format!("-p{prio}"))
-            .arg(format!("-i{period_us}"))
+    for &c in contracts {
+        let mut cmd = Command::new("cyclictest");
+        cmd.args(["-q", "-m", "--policy=fifo"])
+            .arg(format!("-p{}", c.priority))
+            .arg(format!("-i{}", c.period_us))
             .arg(format!("-D{secs}"))
-            .arg(format!("-h{HIST_US}"))
+            .arg(format!("-h{HIST_US}"));
+        if let Some(cpu) = c.cpu {
+            cmd.arg(format!("-a{cpu}"));
+        }
+        let r = cmd
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::null())
             .spawn();
         match r {
-            Ok(c) => children.push((period_us, prio, c)),
+            Ok(child) => children.push((c, child)),
             Err(e) => note = format!("cyclictest failed to start: {e}"),
         }
     }
@@ -110,7 +142,7 @@ pub fn remove_shm_of(pid: u32) {
 pub fn finish(r: &mut Running, stop_now: bool) -> Reference {
     let mut runs = Vec::new();
     let mut note = r.note.clone();
-    for (period_us, prio, child) in r.children.drain(..) {
+    for (c, child) in r.children.drain(..) {
         if stop_now {
             crate::launch::signal(child.id(), libc::SIGINT);
         }
@@ -121,14 +153,15 @@ pub fn finish(r: &mut Running, stop_now: bool) -> Reference {
         match waited {
             Ok(out) => match parse_histogram(&String::from_utf8_lossy(&out.stdout)) {
                 Some((cycles, p50, p99, p999, max)) => runs.push(CyclicResult {
-                    period_us,
-                    priority: prio,
+                    period_us: c.period_us,
+                    priority: c.priority,
+                    cpu: c.cpu,
                     cycles,
                     p50_us: p50,
                     p99_us: p99,
                     p999_us: p999,
                     max_us: max,
-                    late_cycles: count_at_least(&String::from_utf8_lossy(&out.stdout), period_us)
+                    late_cycles: count_at_least(&String::from_utf8_lossy(&out.stdout), c.period_us)
                         .unwrap_or(0),
                 }),
                 None => {
@@ -273,14 +306,39 @@ mod tests {
 
     #[test]
     fn a_finished_reference_leaves_no_shared_memory() {
-        let mut r = start_for(&[(1000, 1)], 1.0);
-        let pids: Vec<u32> = r.children.iter().map(|c| c.2.id()).collect();
+        let c = Contract {
+            period_us: 1000,
+            priority: 1,
+            cpu: None,
+        };
+        let mut r = start_for(&[c], 1.0);
+        let pids: Vec<u32> = r.children.iter().map(|c| c.1.id()).collect();
         std::thread::sleep(std::time::Duration::from_millis(300));
         let _ = finish(&mut r, true);
         for p in pids {
             let f = format!("/dev/shm/cyclictest{p}");
             assert!(!std::path::Path::new(&f).exists(), "{f} left behind");
         }
+    }
+
+    #[test]
+    fn every_loop_has_a_reference_pinned_where_it_runs() {
+        let n_cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let cs = loop_contracts();
+        for s in ipc_types::SERVICES
+            .iter()
+            .filter(|s| s.side != ipc_types::Side::World)
+        {
+            let want = Contract {
+                period_us: s.period_us,
+                priority: s.rt_priority,
+                cpu: (s.cpu < n_cpus).then_some(s.cpu),
+            };
+            assert!(cs.contains(&want), "{}: no {want:?} in {cs:?}", s.name);
+        }
+        // The world simulator is the test rig, not a loop under test.
+        let sim = &ipc_types::SERVICES[ipc_types::svc::SIM as usize];
+        assert!(cs.iter().all(|c| c.priority != sim.rt_priority), "{cs:?}");
     }
 
     #[test]

@@ -1242,7 +1242,7 @@ fn write_health(
             row.cpu_share = row.cpu_time_s / wall_s.max(1e-9);
         }
         row.exit = exits.get(spec.name).cloned().unwrap_or_default();
-        if let Some(r) = reference.at_period(spec.period_us) {
+        if let Some(r) = reference.for_loop(spec.period_us, spec.rt_priority) {
             row.reference_p999_us = r.p999_us;
             if r.p999_us > 0.0 {
                 row.p999_vs_reference = row.wake_p999_us / r.p999_us;
