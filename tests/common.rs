@@ -327,6 +327,17 @@ impl Run {
             .map(|r| dist(r.1, x0))
             .fold(0.0, f64::max)
     }
+    /// Largest step of x_d between consecutive trace rows from 20 ms
+    /// before to 200 ms after `resume_t` (a resume from safe hover must not
+    /// make the setpoint jump).
+    pub fn max_setpoint_step_around(&self, resume_t: u64) -> f64 {
+        self.trace
+            .windows(2)
+            .filter(|w| w[1].0 >= resume_t.saturating_sub(20 * MS) && w[1].0 <= resume_t + 200 * MS)
+            .filter(|w| w[0].2[0].is_finite())
+            .map(|w| dist(w[0].2, w[1].2))
+            .fold(0.0, f64::max)
+    }
     pub fn collision(&self) -> bool {
         self.summary["collision"] == true
     }

@@ -131,13 +131,7 @@ fn partition_means_safe_hover_within_100ms_then_resume_after_recentring() {
         (resume_t - hover_t) as f64 * 1e-9
     );
     assert!(hold < 0.15, "{hold}");
-    let jump = r
-        .trace
-        .windows(2)
-        .filter(|w| w[1].0 >= resume_t.saturating_sub(20 * MS) && w[1].0 <= resume_t + 200 * MS)
-        .filter(|w| w[0].2[0].is_finite())
-        .map(|w| dist(w[0].2, w[1].2))
-        .fold(0.0, f64::max);
+    let jump = r.max_setpoint_step_around(resume_t);
     eprintln!("partition: max x_d step around the resume {jump:.4} m");
     assert!(jump < 0.01, "{jump}");
     assert!(!r.collision());
@@ -189,4 +183,106 @@ fn sixty_second_lossy_flight_has_no_false_link_loss() {
     assert!(link_events.is_empty(), "false link loss:\n{}", r.stderr);
     let up = &n["up"];
     assert!(up["lost"].as_u64().unwrap() > 1000, "{n}");
+}
+
+/// Issue 5 (b) for the two ends of the link, which run in every default
+/// flight (the wall scenario, flown for 20 s):
+/// - SIGKILL the vehicle's end mid-approach, the operator still pushing;
+/// - SIGKILL the ground's end at rest after the release;
+/// - SIGKILL the vehicle's end again at rest.
+///
+/// Each end must be back and producing within 300 ms of its kill. Meanwhile
+/// no setpoint crosses, so safe hover must be out within 100 ms of the last
+/// one that did, and the vehicle holds. At rest (the handle re-centred)
+/// control resumes once setpoints cross again, without a setpoint jump:
+/// within 300 ms after the ground's end dials again; about one Zenoh lease
+/// (`link::zconfig::LEASE_MS`, 2 s) after the vehicle's end restarts, since
+/// the ground only redials once its session to the dead process expires.
+#[test]
+#[ignore = "real-time flight: needs a host that does not freeze its cores for 100+ ms (this shared VM does); run with cargo nextest run --workspace --release --run-ignored all"]
+fn killed_link_ends_are_back_within_300ms_and_the_vehicle_holds() {
+    let _one = flight_lock();
+    let _machine = file_flight_lock();
+    let f = Flight::new("ln-kill");
+    let wall = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/wall.toml"),
+    )
+    .unwrap();
+    assert!(wall.contains("duration_s = 14.0"));
+    let scen = f.out.join("wall20.toml");
+    std::fs::write(
+        &scen,
+        wall.replace("duration_s = 14.0", "duration_s = 20.0")
+            .replace("name = \"wall\"", "name = \"wall20\""),
+    )
+    .unwrap();
+    let child = f.start(scen.to_str().unwrap(), &["--link"]);
+    f.wait_for_pids(Duration::from_secs(120));
+    let t0 = Instant::now();
+    let mut kills = Vec::new();
+    for (t, name) in [(2.5, "uav-link"), (10.0, "gs-link"), (14.0, "uav-link")] {
+        at(t0, t);
+        let pid = pid_of(&f, name);
+        kills.push((name, t, mono_ns()));
+        signal(pid, libc::SIGKILL);
+    }
+    let r = finish_within(&f, child, Duration::from_secs(180));
+    eprintln!("fault                       detection_ms  back_ms  safe_hover_ms  resume_ms  hold_m  x_d_step_m");
+    for (name, t, kill) in kills {
+        let det = r
+            .first("exited", name, kill)
+            .unwrap_or_else(|| panic!("{name}: exit not seen:\n{}", r.stderr));
+        let back = r
+            .first("producing", name, kill)
+            .unwrap_or_else(|| panic!("{name}: not back:\n{}", r.stderr));
+        let hover = r
+            .mode_event("safe-hover", kill)
+            .unwrap_or_else(|| panic!("{name}: no safe hover:\n{}", r.stderr));
+        let det_ms = det["t_ns"].as_u64().unwrap().saturating_sub(kill) as f64 * 1e-6;
+        let back_ms = back["first_output_ns"]
+            .as_u64()
+            .unwrap()
+            .saturating_sub(kill) as f64
+            * 1e-6;
+        let last_valid = hover["last_valid_joy_ns"].as_u64().unwrap();
+        let hover_ms = hover["published_ns"]
+            .as_u64()
+            .unwrap()
+            .saturating_sub(last_valid) as f64
+            * 1e-6;
+        let hover_t = hover["t_ns"].as_u64().unwrap();
+        let resume = r
+            .mode_event("normal", hover_t)
+            .unwrap_or_else(|| panic!("{name}: control never resumed:\n{}", r.stderr));
+        let resume_t = resume["t_ns"].as_u64().unwrap();
+        let hold = r.max_displacement(hover_t, resume_t);
+        let jump = r.max_setpoint_step_around(resume_t);
+        let resume_ms = resume_t.saturating_sub(kill) as f64 * 1e-6;
+        eprintln!(
+            "SIGKILL {name:<8} at {t:>4.1} s {det_ms:>12.1} {back_ms:>8.1} {hover_ms:>14.1} {resume_ms:>10.1} {hold:>7.3} {jump:>11.4}   (faults {})",
+            hover["faults"]
+        );
+        assert!(last_valid > 0 && last_valid <= kill + 5 * MS, "{name}");
+        assert!(back_ms < 300.0, "{name}: back after {back_ms} ms");
+        assert!(
+            hover_ms < 100.0,
+            "{name}: safe hover {hover_ms} ms after the last setpoint"
+        );
+        assert!(hold < 0.15, "{name}: hold {hold} m");
+        assert!(jump < 0.01, "{name}: x_d step {jump} m at the resume");
+        if t > 8.0 {
+            // At rest: the resume is the stream crossing again.
+            let limit_ms = if name == "gs-link" { 300.0 } else { 3_500.0 };
+            assert!(
+                resume_ms < limit_ms,
+                "{name}: control back after {resume_ms} ms"
+            );
+        }
+    }
+    assert!(!r.collision(), "collision");
+    assert!(
+        !r.events.iter().any(|e| e["kind"] == "intensity-exceeded"),
+        "no link end was killed twice in a restart window:\n{}",
+        r.stderr
+    );
 }

@@ -78,13 +78,7 @@ fn link_loss_means_safe_hover_then_resume_after_recentring() {
     assert!(hold < 0.15, "{hold}");
     assert!(settled < 0.02, "{settled}");
     // no setpoint jump when control resumes: x_d continuous across it
-    let jump = r
-        .trace
-        .windows(2)
-        .filter(|w| w[1].0 >= resume_t.saturating_sub(20 * MS) && w[1].0 <= resume_t + 200 * MS)
-        .filter(|w| w[0].2[0].is_finite())
-        .map(|w| dist(w[0].2, w[1].2))
-        .fold(0.0, f64::max);
+    let jump = r.max_setpoint_step_around(resume_t);
     eprintln!("link loss: max x_d step around the resume {:.4} m", jump);
     assert!(jump < 0.01, "{jump}");
     let back = r

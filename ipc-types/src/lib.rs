@@ -74,7 +74,9 @@ pub struct JoystickSetpoint {
     pub xd_r_mps: [f64; 3],
     /// End-effector position q_m in the joystick frame \[m\].
     pub q_m: [f64; 3],
-    /// 1 when |q_m| ≤ r_* (the joystick is inside the position sphere).
+    /// 1 when the joystick is inside the position sphere: |q_m| ≤ r_* plus
+    /// a 0.2 mm tolerance (`haptic::SPHERE_TOL_M`: a released handle
+    /// reaches the surface only asymptotically).
     pub in_sphere: u8,
     /// 1 when the haptic device reports valid readings.
     pub device_ok: u8,

@@ -27,7 +27,9 @@ mod params;
 
 pub use control::local_control_force;
 pub use godobject::{GodObject, ProxyOut, MAX_FEATURES, MAX_SEGMENTS, PROXY_EPS_M};
-pub use mapping::{dpsi_m_dq, psi_m, sphere_clamp, sphere_clamp_rate, MapOut, Mapping};
+pub use mapping::{
+    dpsi_m_dq, psi_m, sphere_clamp, sphere_clamp_rate, MapOut, Mapping, SPHERE_TOL_M,
+};
 pub use membrane::Membrane;
 pub use params::{HapticParams, MAX_DAMPING_RATE_PER_S};
 
@@ -73,7 +75,7 @@ pub struct HapticOutput {
     pub f_m_n: [f64; 3],
     /// God-object proxy q_p, joystick frame \[m\] (z follows q_m).
     pub q_proxy: [f64; 3],
-    /// True when |q_m| ≤ r_*.
+    /// True when |q_m| ≤ r_* + [`SPHERE_TOL_M`] ([`MapOut::in_sphere`]).
     pub in_sphere: bool,
     /// True when a wall holds the proxy off the handle.
     pub contact: bool,

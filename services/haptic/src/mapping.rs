@@ -4,6 +4,20 @@ use haptop_core::{a3, finite3, sat3, v3, Matrix3, Vector3};
 
 use crate::HapticParams;
 
+/// How far outside the position sphere \[m\] the handle still counts as
+/// inside it for [`MapOut::in_sphere`], the "re-centred" flag the
+/// supervisor needs to leave safe hover (and avoidance's fine positioning).
+///
+/// The local control (14) returns a released handle to the sphere from
+/// outside along two real poles, with no overshoot (Proposition 2): it
+/// reaches `|q_m| = r_*` only asymptotically, so with no tolerance a handle
+/// nothing else pushes (the vehicle at rest on its frozen setpoint: F_err =
+/// 0) never counts as re-centred, and safe hover never ends. At this
+/// distance the centre of operation drifts at `K_v · 0.2 mm` (2 cm/s at the
+/// default K_v = 100 /s), and the handle's fast pole (≈ 15 /s) ends that
+/// drift within a fraction of a second.
+pub const SPHERE_TOL_M: f64 = 2.0e-4;
+
 /// The bounded part of Eq. (3): `q min(1, r_*/|q|)`, the handle position
 /// clamped to the position sphere (this is `sat_{r_*}(q)`). Joystick frame \[m\].
 #[inline]
@@ -54,7 +68,9 @@ pub struct MapOut {
     pub xd_r: [f64; 3],
     /// Ψ_m(q_m), the drift speed of the centre of operation, NED \[m/s\].
     pub psi_mps: [f64; 3],
-    /// True when |q_m| ≤ r_* (the centre of operation does not move).
+    /// True when |q_m| ≤ r_* + [`SPHERE_TOL_M`]: the handle is in the
+    /// position sphere, or so close to its surface that the centre of
+    /// operation barely moves (the released handle's asymptotic rest).
     pub in_sphere: bool,
     /// True when the input was non-finite (or `dt_s` negative/non-finite):
     /// x_r is then held, ẋ_r = 0 and the state did not advance.
@@ -124,7 +140,7 @@ impl Mapping {
             x_r: a3(&self.x_r),
             xd_r: a3(&xd_r),
             psi_mps: a3(&psi),
-            in_sphere: q.norm() <= self.r_star_m,
+            in_sphere: q.norm() <= self.r_star_m + SPHERE_TOL_M,
             fault: false,
         }
     }

@@ -162,6 +162,44 @@ fn local_control_inside_is_damping_plus_gravity_compensation() {
     );
 }
 
+/// Proposition 2 with eq. (14): a handle released 6 mm outside the position
+/// sphere (the wall scenario's push) is driven back to the sphere's surface
+/// from outside and never crosses it (two real poles); it still counts as
+/// in the sphere (`in_sphere`, which ends safe hover) within 0.5 s, and
+/// from then on the centre of operation drifts at under 2 cm/s.
+#[test]
+fn a_released_handle_returns_to_the_sphere_and_counts_as_in_it() {
+    let p = HapticParams::default();
+    let mut map = haptic::Mapping::new(&p, [0.0; 3]);
+    let dt = 1e-3;
+    let mut q = Vector3::new(p.r_star_m + 0.006, 0.0, 0.0);
+    let mut qd = Vector3::zeros();
+    let mut t_in = None;
+    for k in 0..3000 {
+        // The device's free dynamics in x (no operator, no F_e).
+        let f = local_control_force(&p, &q, &qd);
+        qd.x += f.x / p.device_mass_kg * dt;
+        q.x += qd.x * dt;
+        assert!(
+            q.x > p.r_star_m,
+            "crossed into the sphere at {k} ms: {}",
+            q.x
+        );
+        let m = map.step([q.x, q.y, q.z], [qd.x, qd.y, qd.z], dt);
+        if m.in_sphere && t_in.is_none() {
+            t_in = Some(k as f64 * dt);
+        }
+        if t_in.is_some() {
+            assert!(m.in_sphere, "left the sphere again at {k} ms");
+            let drift = m.psi_mps[0].hypot(m.psi_mps[1]);
+            assert!(drift < 0.02, "{drift} m/s at {k} ms");
+        }
+    }
+    let t_in = t_in.expect("never counted as in the sphere");
+    assert!(t_in < 0.5, "{t_in} s");
+    assert!(q.x - p.r_star_m < haptic::SPHERE_TOL_M);
+}
+
 /// The ramp starts the force at exactly 0 and raises it linearly to full at
 /// ramp_s = 1 s (constant F_m from a constant handle velocity).
 #[test]

@@ -45,7 +45,9 @@ proptest! {
         let qo = [u[0] * (r + eps), u[1] * (r + eps), u[2] * (r + eps)];
         let a = m.step(qi, [0.0; 3], 0.0);
         let b = m.step(qo, [0.0; 3], 0.0);
-        prop_assert!(a.in_sphere && !b.in_sphere);
+        // Both count as in the sphere: ε is inside its tolerance.
+        prop_assert!(a.in_sphere);
+        prop_assert_eq!(b.in_sphere, eps <= haptic::SPHERE_TOL_M);
         let kmax = km.iter().cloned().fold(0.0, f64::max);
         let d = ((a.x_r[0] - b.x_r[0]).powi(2) + (a.x_r[1] - b.x_r[1]).powi(2)
             + (a.x_r[2] - b.x_r[2]).powi(2)).sqrt();
@@ -136,7 +138,8 @@ proptest! {
         let a = m.step(q0, qd, 0.0);
         let b = m.step(q1, qd, h);
         // Skip the measure-zero step across |q| = r_* where ẋ_r jumps.
-        prop_assume!(a.in_sphere == b.in_sphere);
+        let inside = |q: [f64; 3]| (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt() <= p.r_star_m;
+        prop_assume!(inside(q0) == inside(q1));
         for i in 0..3 {
             let fd = (b.x_r[i] - a.x_r[i]) / h;
             prop_assert!((fd - b.xd_r[i]).abs() < 1e-3 * (1.0 + b.xd_r[i].abs()),
