@@ -47,40 +47,81 @@ fn exchange(c: &UdpSocket, n: u32, wait: Duration) -> (u32, Duration) {
     (got, min_rtt)
 }
 
-#[test]
-fn netem_loses_delays_and_partitions_as_asked() {
-    // the echo server
-    let echo = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let echo_addr = echo.local_addr().unwrap();
-    echo.set_read_timeout(Some(Duration::from_millis(50)))
-        .unwrap();
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let stop2 = stop.clone();
-    let server = std::thread::spawn(move || {
-        let mut buf = [0u8; 2048];
-        while !stop2.load(std::sync::atomic::Ordering::Relaxed) {
-            if let Ok((len, from)) = echo.recv_from(&mut buf) {
-                let _ = echo.send_to(&buf[..len], from);
+/// A UDP echo server on loopback, on a thread, until dropped.
+struct EchoServer {
+    addr: std::net::SocketAddr,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl EchoServer {
+    fn start() -> EchoServer {
+        let echo = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let addr = echo.local_addr().unwrap();
+        echo.set_read_timeout(Some(Duration::from_millis(50)))
+            .unwrap();
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let stop2 = stop.clone();
+        let thread = Some(std::thread::spawn(move || {
+            let mut buf = [0u8; 2048];
+            while !stop2.load(std::sync::atomic::Ordering::Relaxed) {
+                if let Ok((len, from)) = echo.recv_from(&mut buf) {
+                    let _ = echo.send_to(&buf[..len], from);
+                }
             }
+        }));
+        EchoServer { addr, stop, thread }
+    }
+}
+
+impl Drop for EchoServer {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
         }
-    });
+    }
+}
+
+/// `haptop netem` from a free loopback port to `forward` with the given
+/// impairment flags, writing its report to `report`; returns the proxy and
+/// its port.
+fn start_proxy(
+    forward: std::net::SocketAddr,
+    impair: &[&str],
+    report: &std::path::Path,
+) -> (std::process::Child, u16) {
     let port = UdpSocket::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
         .unwrap()
         .port();
-    let dir = std::env::temp_dir().join(format!("haptop-netem-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let report = dir.join("netem.json");
-    let mut proxy = Command::new(haptop())
+    let proxy = Command::new(haptop())
         .args([
             "netem",
             "--listen",
             &format!("127.0.0.1:{port}"),
             "--forward",
         ])
-        .arg(echo_addr.to_string())
-        .args([
+        .arg(forward.to_string())
+        .args(impair)
+        .arg("--report")
+        .arg(report)
+        .stdin(Stdio::null())
+        .spawn()
+        .expect("haptop netem");
+    (proxy, port)
+}
+
+#[test]
+fn netem_loses_delays_and_partitions_as_asked() {
+    let echo = EchoServer::start();
+    let dir = std::env::temp_dir().join(format!("haptop-netem-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let report = dir.join("netem.json");
+    let (mut proxy, port) = start_proxy(
+        echo.addr,
+        &[
             "--loss",
             "0.3",
             "--delay-ms",
@@ -89,12 +130,9 @@ fn netem_loses_delays_and_partitions_as_asked() {
             "2",
             "--seed",
             "11",
-        ])
-        .arg("--report")
-        .arg(&report)
-        .stdin(Stdio::null())
-        .spawn()
-        .expect("haptop netem");
+        ],
+        &report,
+    );
     let pid = proxy.id();
     // a failed assertion below must not leave the proxy running
     let _reap = ReapOnDrop(pid as i32);
@@ -165,8 +203,47 @@ fn netem_loses_delays_and_partitions_as_asked() {
         parts[0]["end_ns"].as_u64().unwrap(),
     );
     assert!(b > a);
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    server.join().unwrap();
+    drop(echo);
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// A Zenoh peer redials from a new port after every expired session, so
+/// the proxy must not run out of client slots: with all 16 taken, a new
+/// address is dropped while the others are live, and takes the slot of
+/// one silent for a second.
+#[test]
+fn netem_gives_an_idle_clients_slot_to_a_new_address() {
+    let echo = EchoServer::start();
+    let dir = std::env::temp_dir().join(format!("haptop-netem-slots-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let report = dir.join("netem.json");
+    let (mut proxy, port) = start_proxy(echo.addr, &[], &report);
+    let _reap = ReapOnDrop(proxy.id() as i32);
+    std::thread::sleep(Duration::from_millis(300));
+    let client = || {
+        let c = UdpSocket::bind("127.0.0.1:0").unwrap();
+        c.connect(("127.0.0.1", port)).unwrap();
+        c.set_nonblocking(true).unwrap();
+        c
+    };
+    let first: Vec<UdpSocket> = (0..16).map(|_| client()).collect();
+    for (i, c) in first.iter().enumerate() {
+        let (got, _) = exchange(c, 5, Duration::from_millis(50));
+        assert!(got >= 4, "client {i}: {got}/5 echoes");
+    }
+    let late = client();
+    let (got, _) = exchange(&late, 5, Duration::from_millis(100));
+    assert_eq!(got, 0, "a 17th address was served while 16 were live");
+    std::thread::sleep(Duration::from_millis(1_200));
+    let (got, _) = exchange(&late, 5, Duration::from_millis(100));
+    assert!(got >= 4, "{got}/5 echoes once a slot was idle");
+    signal(proxy.id(), libc::SIGTERM);
+    let st = wait_timeout(&mut proxy, Duration::from_secs(5)).expect("netem did not stop");
+    assert!(st.success(), "{st}");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(r["clients"], 16, "{r}");
+    drop(echo);
     let _ = std::fs::remove_dir_all(dir);
 }
 

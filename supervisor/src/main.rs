@@ -318,15 +318,21 @@ fn flight_domains(
     let vehicle = vehicle
         .or_else(|| cfg.as_ref().map(|c| c.domains.vehicle_prefix.clone()))
         .unwrap_or_else(|| ipc_types::DEFAULT_VEHICLE_PREFIX.to_string());
-    let ground = ground
-        .or_else(|| cfg.as_ref().map(|c| c.domains.ground_prefix.clone()))
-        .unwrap_or_else(|| {
-            if link {
-                format!("{vehicle}gs_")
-            } else {
-                vehicle.clone()
-            }
-        });
+    let ground = if link {
+        ground
+            .or_else(|| cfg.as_ref().map(|c| c.domains.ground_prefix.clone()))
+            .unwrap_or_else(|| format!("{vehicle}gs_"))
+    } else {
+        // One domain means one: the configuration's ground prefix (that of
+        // the two-host deployment) does not split it.
+        match ground {
+            Some(g) if g != vehicle => bail!(
+                "--one-domain flies both sides in the vehicle's domain {vehicle:?}, but \
+                 --ground-domain is {g:?}; drop one of the two"
+            ),
+            _ => vehicle.clone(),
+        }
+    };
     if link && ground == vehicle {
         bail!(
             "the link needs the ground station in a domain of its own, but both are {vehicle:?}; \
@@ -659,10 +665,20 @@ mod domain_tests {
             "split",
             "[domains]\nvehicle_prefix = \"v_\"\nground_prefix = \"g_\"\n",
         );
+        // the default (link): the file's two domains
         assert_eq!(
-            flight_domains(Some(&split), None, None, false).unwrap(),
+            flight_domains(Some(&split), None, None, true).unwrap(),
             ("v_".into(), "g_".into())
         );
+        // --one-domain: one domain, whatever the file splits
+        assert_eq!(
+            flight_domains(Some(&split), None, None, false).unwrap(),
+            ("v_".into(), "v_".into())
+        );
+        let e = flight_domains(None, Some("t_".into()), Some("g_".into()), false)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--one-domain") && e.contains("\"g_\""), "{e}");
         // --link alone: the ground gets a domain of its own
         assert_eq!(
             flight_domains(None, Some("t_".into()), None, true).unwrap(),

@@ -270,8 +270,15 @@ fn install_signals() {
     }
 }
 
-/// Most distinct client addresses served (each gets its own upstream socket).
+/// Most distinct client addresses served at once (each gets its own
+/// upstream socket).
 const MAX_CLIENTS: usize = 16;
+/// A client silent this long \[ns\] (at least; twice the delay when that is
+/// longer) gives its slot to a new address when
+/// all are taken: a Zenoh peer redials from a new port after every expired
+/// session, so slots of dead ports would otherwise run out after a few
+/// partitions. Far above any delay the proxy holds a datagram for.
+const CLIENT_IDLE_NS: u64 = 1_000_000_000;
 /// Datagrams waiting out their delay, at most.
 const MAX_QUEUED: usize = 65_536;
 
@@ -339,6 +346,11 @@ pub fn run(a: &NetemArgs) -> Result<()> {
     ];
     let mut stats = [DirStats::default(); 2];
     let mut clients: Vec<(SocketAddr, UdpSocket)> = Vec::new();
+    // when each client slot last carried a datagram, either way [ns]
+    let mut last_heard: Vec<u64> = Vec::new();
+    // a slot is given away only once nothing of its client can be queued
+    let idle_ns =
+        CLIENT_IDLE_NS.max((2.0 * (a.impair.delay_ms + a.impair.jitter_ms.abs()) * 1e6) as u64);
     let mut queue: BinaryHeap<Reverse<Pending>> = BinaryHeap::new();
     let mut order = 0u64;
     // per direction: when the last datagram queued leaves (FIFO jitter)
@@ -451,23 +463,49 @@ pub fn run(a: &NetemArgs) -> Result<()> {
                         Ok((len, from)) => {
                             let i = match clients.iter().position(|c| c.0 == from) {
                                 Some(i) => i,
-                                None if clients.len() < MAX_CLIENTS => {
+                                None => {
+                                    // a new slot, else the longest-silent
+                                    // one if it is idle, else dropped
+                                    let slot = if clients.len() < MAX_CLIENTS {
+                                        None
+                                    } else {
+                                        match (0..clients.len()).min_by_key(|&i| last_heard[i]) {
+                                            Some(i)
+                                                if now.saturating_sub(last_heard[i]) >= idle_ns =>
+                                            {
+                                                Some(i)
+                                            }
+                                            _ => continue,
+                                        }
+                                    };
                                     let s = UdpSocket::bind(bind_any)?;
                                     s.connect(a.forward)
                                         .with_context(|| format!("connecting {}", a.forward))?;
                                     s.set_nonblocking(true)?;
-                                    clients.push((from, s));
-                                    clients.len() - 1
+                                    match slot {
+                                        Some(i) => {
+                                            clients[i] = (from, s);
+                                            i
+                                        }
+                                        None => {
+                                            clients.push((from, s));
+                                            last_heard.push(now);
+                                            clients.len() - 1
+                                        }
+                                    }
                                 }
-                                None => continue, // too many clients: dropped
                             };
+                            last_heard[i] = now;
                             (len, i, true)
                         }
                         Err(_) => break,
                     }
                 } else {
                     match clients[k - 1].1.recv(&mut buf) {
-                        Ok(len) => (len, k - 1, false),
+                        Ok(len) => {
+                            last_heard[k - 1] = now;
+                            (len, k - 1, false)
+                        }
                         Err(_) => break,
                     }
                 };

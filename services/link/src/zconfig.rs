@@ -38,9 +38,10 @@ pub const LEASE_MS: u64 = 2_000;
 pub const RETRY_INIT_MS: u64 = 250;
 /// Longest reconnect delay of the ground side \[ms\].
 pub const RETRY_MAX_MS: u64 = 1_000;
-/// Most sessions the vehicle accepts at once (the ground station, its
-/// restart while the old session lingers, and a few refused attempts).
-pub const MAX_SESSIONS: u64 = 8;
+/// Most sessions the vehicle accepts at once: the ground station's lanes,
+/// as many again while a restarted ground link's old sessions linger for
+/// their lease, and two for refused attempts (a rogue peer).
+pub const MAX_SESSIONS: u64 = 2 * crate::streams::MAX_LANES as u64 + 2;
 
 /// Which side a configuration is for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -195,9 +195,13 @@ fn a_notification_runs_an_event_cycle_before_the_deadline() {
     let prefix = domain("woken");
     let _guard = DomainGuard(prefix.clone());
     let node = open_node("avoidance", &prefix).expect("node");
+    // The phase puts the first deadline 1 s from now on the 2 s grid, so
+    // the notification (50 ms after the node setup) always comes long
+    // before it, wherever in the grid the test starts.
+    let phase_us = (haptop_runtime::now_ns() / 1_000 + 1_000_000) % 2_000_000;
     let spec = ServiceSpec {
-        period_us: 2_000_000, // 2 s: the notification comes long before
-        phase_us: Some(700_000),
+        period_us: 2_000_000,
+        phase_us: Some(phase_us),
         ..SERVICES[svc::AVOIDANCE as usize]
     };
     let ev = ipc_types::LASER_SCAN_READY;
@@ -221,8 +225,8 @@ fn a_notification_runs_an_event_cycle_before_the_deadline() {
     let tick = lp.cycle_woken(&mut shell);
     let sent = rx.recv().unwrap();
     t.join().unwrap();
-    // the deadline is on the phase grid k·2 s + 0.7 s
-    assert_eq!(tick.deadline_ns % 2_000_000_000, 700_000_000);
+    // the deadline is on the phase grid k·2 s + phase
+    assert_eq!(tick.deadline_ns % 2_000_000_000, phase_us * 1_000);
     // two body runs: the event cycle (after the notification, before the
     // deadline) and the periodic one (at or after it)
     assert_eq!(shell.runs.len(), 2, "{:?}", shell.runs);
