@@ -33,9 +33,13 @@ fn exchange(c: &UdpSocket, n: u32, wait: Duration) -> (u32, Duration) {
         msg[..4].copy_from_slice(&i.to_le_bytes());
         sent_at.push(Instant::now());
         c.send(&msg).unwrap();
-        if i % 50 == 0 {
+        // At most ~20 000 datagrams/s: faster bursts overflow the echo
+        // server's and this socket's receive buffers (~200 datagrams of
+        // 48 B each) whenever the host is slow to run these threads, and
+        // the echoes would count loss the proxy did not cause.
+        if i % 10 == 0 {
             drain(&mut got, &mut min_rtt, &sent_at);
-            std::thread::sleep(Duration::from_micros(200));
+            std::thread::sleep(Duration::from_micros(500));
         }
     }
     let end = Instant::now() + wait;
