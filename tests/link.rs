@@ -194,10 +194,11 @@ fn sixty_second_lossy_flight_has_no_false_link_loss() {
 /// Each end must be back and producing within 300 ms of its kill. Meanwhile
 /// no setpoint crosses, so safe hover must be out within 100 ms of the last
 /// one that did, and the vehicle holds. At rest (the handle re-centred)
-/// control resumes once setpoints cross again, without a setpoint jump:
-/// within 300 ms after the ground's end dials again; about one Zenoh lease
-/// (`link::zconfig::LEASE_MS`, 2 s) after the vehicle's end restarts, since
-/// the ground only redials once its session to the dead process expires.
+/// control resumes once setpoints cross again, without a setpoint jump,
+/// within 300 ms of either kill: the ground's end dials again when it
+/// restarts; after the vehicle's end restarts, the ground's probe finds the
+/// new peer and reopens its lanes at once, instead of waiting out the Zenoh
+/// lease (`link::zconfig::LEASE_MS`, 2 s) of its sessions to the dead one.
 #[test]
 #[ignore = "real-time flight: needs a host that does not freeze its cores for 100+ ms (this shared VM does); run with cargo nextest run --workspace --release --run-ignored all"]
 fn killed_link_ends_are_back_within_300ms_and_the_vehicle_holds() {
@@ -272,9 +273,8 @@ fn killed_link_ends_are_back_within_300ms_and_the_vehicle_holds() {
         assert!(jump < 0.01, "{name}: x_d step {jump} m at the resume");
         if t > 8.0 {
             // At rest: the resume is the stream crossing again.
-            let limit_ms = if name == "gs-link" { 300.0 } else { 3_500.0 };
             assert!(
-                resume_ms < limit_ms,
+                resume_ms < 300.0,
                 "{name}: control back after {resume_ms} ms"
             );
         }

@@ -386,6 +386,17 @@ impl LinkMonitor {
             && now_ns.saturating_sub(self.last_valid_rx_ns) <= PEER_MAX_AGE_NS
     }
 
+    /// How long the peer has been silent at `now_ns` \[ns\]: since its last
+    /// valid heartbeat or accepted message; 0 before the first (a peer
+    /// never heard is not one that went silent).
+    pub fn silent_for(&self, now_ns: u64) -> u64 {
+        if self.last_valid_rx_ns == 0 {
+            0
+        } else {
+            now_ns.saturating_sub(self.last_valid_rx_ns)
+        }
+    }
+
     /// A data message the guards accepted, received at `rx_ns`: proves the
     /// peer alive.
     pub fn on_accepted(&mut self, rx_ns: u64) {
@@ -570,9 +581,12 @@ mod tests {
         assert!(!p.a.peer_ok(t0 + 3 * MS));
         // a → b (echoing b's: b adopts a), b → a (echoing a's: a adopts b);
         // symmetric 3 ms paths
+        assert_eq!(p.a.silent_for(t0 + 5 * MS), 0, "never heard: not silent");
         assert_eq!(p.a_to_b(t0 + 5 * MS, 3 * MS), HeartbeatOutcome::NewSession);
         assert_eq!(p.b_to_a(t0 + 10 * MS, 3 * MS), HeartbeatOutcome::NewSession);
         let now = t0 + 13 * MS;
+        assert_eq!(p.a.silent_for(now), 0, "heard just now");
+        assert_eq!(p.a.silent_for(now + 150 * MS), 150 * MS);
         assert!(p.a.synced(now));
         assert!(p.a.peer_ok(now));
         assert_eq!(p.a.offset_for(0xB, now), Some(off));

@@ -498,95 +498,8 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
         )?),
     };
 
-    let lanes = s.lanes.clamp(1, crate::streams::MAX_LANES);
-    let mut sessions = Vec::with_capacity(lanes);
-    for lane in 0..lanes {
-        let z = zenoh::open(s.config.clone()).wait().map_err(|err| {
-            format!(
-                "cannot open the Zenoh session (lane {lane} of {lanes}) on {}: {err}",
-                s.endpoint.endpoint
-            )
-        })?;
-        sessions.push(z);
-    }
     let ring = Arc::new(RxRing::new());
-    let (sub_key, mine): (String, &[Stream]) = match s.side {
-        Side::Ground => (
-            down_all(&s.vehicle_id),
-            &[Stream::UpSetpoint, Stream::UpHeartbeat],
-        ),
-        Side::Vehicle => (
-            up_all(&s.vehicle_id),
-            &[
-                Stream::DownHeartbeat,
-                Stream::DownVehicleState,
-                Stream::DownTrajectory,
-                Stream::DownSupervisor,
-                Stream::DownMap,
-            ],
-        ),
-    };
-    // What arrives: the vehicle takes every up key on its one session; the
-    // ground subscribes each down stream on the lane(s) that carry it, so
-    // the vehicle routes it there only.
-    let subscribe = |session: &zenoh::Session, key: String| {
-        let ring = ring.clone();
-        let vid = s.vehicle_id.clone();
-        session
-            .declare_subscriber(key.clone())
-            .callback(move |sample| {
-                let rx = now_ns();
-                let stream = Stream::from_key(&vid, sample.key_expr().as_str())
-                    .map(|st| stream_index(st) as u8)
-                    .unwrap_or(u8::MAX);
-                let p = sample.payload();
-                ring.push_with(stream, rx, p.len(), |buf| {
-                    let mut r = p.reader();
-                    let mut n = 0;
-                    while n < buf.len() {
-                        match r.read(&mut buf[n..]) {
-                            Ok(0) | Err(_) => break,
-                            Ok(k) => n += k,
-                        }
-                    }
-                    n
-                });
-            })
-            .wait()
-            .map_err(|err| format!("cannot subscribe {key}: {err}"))
-    };
-    let mut subs = Vec::new();
-    match s.side {
-        Side::Vehicle => subs.push(subscribe(&sessions[0], sub_key.clone())?),
-        Side::Ground if lanes == 1 => subs.push(subscribe(&sessions[0], sub_key.clone())?),
-        Side::Ground => {
-            for st in Stream::ALL.into_iter().filter(|st| st.dir() == Dir::Down) {
-                for lane in crate::streams::lanes_of(st, lanes) {
-                    subs.push(subscribe(&sessions[lane], st.key(&s.vehicle_id))?);
-                }
-            }
-        }
-    }
-    let mut pubs: Vec<Vec<zenoh::pubsub::Publisher<'static>>> =
-        (0..Stream::ALL.len()).map(|_| Vec::new()).collect();
-    for st in mine {
-        for lane in crate::streams::lanes_of(*st, lanes) {
-            let p = sessions[lane]
-                .declare_publisher(st.key(&s.vehicle_id))
-                .congestion_control(CongestionControl::Drop)
-                .priority(st.priority())
-                .express(true)
-                .reliability(Reliability::BestEffort)
-                .wait()
-                .map_err(|err| {
-                    format!(
-                        "cannot declare the publisher of {} on lane {lane}: {err}",
-                        st.key(&s.vehicle_id)
-                    )
-                })?;
-            pubs[stream_index(*st)].push(p);
-        }
-    }
+    let mut lanes = Lanes::open(&s, &ring)?;
     let hb_stream = match s.side {
         Side::Ground => Stream::UpHeartbeat,
         Side::Vehicle => Stream::DownHeartbeat,
@@ -594,7 +507,7 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
     let mut core = Core {
         bin: bin.to_string(),
         monitor: LinkMonitor::new(side_state, session_id),
-        pubs,
+        pubs: std::mem::take(&mut lanes.pubs),
         seqs: [0; Stream::ALL.len()],
         buf: [0; MAX_WIRE_BYTES],
         link_pub,
@@ -623,6 +536,7 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
     let mut next_health = start + HEALTH_PERIOD_NS;
     let mut next_report = start + LINK_REPORT_PERIOD_NS / 4;
     let mut reported_links = String::new();
+    let mut probe = Probe::default();
     let mut slot = RxSlot::default();
     while !shutdown::shutdown_requested() {
         while ring.pop(&mut slot) {
@@ -656,8 +570,11 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
                 next_health = advance(next_health, HEALTH_PERIOD_NS, now);
             }
             if now >= next_report {
-                report_links(&core.bin, &sessions, &mut reported_links);
+                report_links(&core.bin, &lanes.sessions, &mut reported_links);
                 next_report = advance(next_report, LINK_REPORT_PERIOD_NS, now);
+            }
+            if s.side == Side::Ground {
+                redial_if_the_vehicle_restarted(&s, &ring, &mut lanes, &mut core, &mut probe, now);
             }
             notifier.tick(now);
             stats.record_faults(if core.monitor.peer_ok(now) {
@@ -687,15 +604,233 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
         ring.overwritten(),
         core.send_errors
     );
-    drop(subs);
     core.pubs.clear();
-    for z in &sessions {
-        let _ = z.close().wait();
+    lanes.close();
+    if let Some(p) = probe.take() {
+        let _ = p.join();
     }
     drop(io);
     drop(core);
     drop(health_pub);
     Ok(())
+}
+
+/// A side's Zenoh sessions (`streams::lanes_of`) with what each carries.
+struct Lanes {
+    sessions: Vec<zenoh::Session>,
+    subs: Vec<zenoh::pubsub::Subscriber<()>>,
+    /// Per stream, its publishers (moved into [`Core::pubs`]).
+    pubs: Vec<Vec<zenoh::pubsub::Publisher<'static>>>,
+}
+
+impl Lanes {
+    /// Opens the side's sessions and declares its subscribers (into `ring`)
+    /// and publishers.
+    fn open(s: &Setup, ring: &Arc<RxRing>) -> Result<Lanes, String> {
+        let lanes = s.lanes.clamp(1, crate::streams::MAX_LANES);
+        let mut sessions = Vec::with_capacity(lanes);
+        for lane in 0..lanes {
+            let z = zenoh::open(s.config.clone()).wait().map_err(|err| {
+                format!(
+                    "cannot open the Zenoh session (lane {lane} of {lanes}) on {}: {err}",
+                    s.endpoint.endpoint
+                )
+            })?;
+            sessions.push(z);
+        }
+        let (sub_key, mine): (String, &[Stream]) = match s.side {
+            Side::Ground => (
+                down_all(&s.vehicle_id),
+                &[Stream::UpSetpoint, Stream::UpHeartbeat],
+            ),
+            Side::Vehicle => (
+                up_all(&s.vehicle_id),
+                &[
+                    Stream::DownHeartbeat,
+                    Stream::DownVehicleState,
+                    Stream::DownTrajectory,
+                    Stream::DownSupervisor,
+                    Stream::DownMap,
+                ],
+            ),
+        };
+        // What arrives: the vehicle takes every up key on its one session;
+        // the ground subscribes each down stream on the lane(s) that carry
+        // it, so the vehicle routes it there only.
+        let subscribe = |session: &zenoh::Session, key: String| {
+            let ring = ring.clone();
+            let vid = s.vehicle_id.clone();
+            session
+                .declare_subscriber(key.clone())
+                .callback(move |sample| {
+                    let rx = now_ns();
+                    let stream = Stream::from_key(&vid, sample.key_expr().as_str())
+                        .map(|st| stream_index(st) as u8)
+                        .unwrap_or(u8::MAX);
+                    let p = sample.payload();
+                    ring.push_with(stream, rx, p.len(), |buf| {
+                        let mut r = p.reader();
+                        let mut n = 0;
+                        while n < buf.len() {
+                            match r.read(&mut buf[n..]) {
+                                Ok(0) | Err(_) => break,
+                                Ok(k) => n += k,
+                            }
+                        }
+                        n
+                    });
+                })
+                .wait()
+                .map_err(|err| format!("cannot subscribe {key}: {err}"))
+        };
+        let mut subs = Vec::new();
+        match s.side {
+            Side::Vehicle => subs.push(subscribe(&sessions[0], sub_key.clone())?),
+            Side::Ground if lanes == 1 => subs.push(subscribe(&sessions[0], sub_key.clone())?),
+            Side::Ground => {
+                for st in Stream::ALL.into_iter().filter(|st| st.dir() == Dir::Down) {
+                    for lane in crate::streams::lanes_of(st, lanes) {
+                        subs.push(subscribe(&sessions[lane], st.key(&s.vehicle_id))?);
+                    }
+                }
+            }
+        }
+        let mut pubs: Vec<Vec<zenoh::pubsub::Publisher<'static>>> =
+            (0..Stream::ALL.len()).map(|_| Vec::new()).collect();
+        for st in mine {
+            for lane in crate::streams::lanes_of(*st, lanes) {
+                let p = sessions[lane]
+                    .declare_publisher(st.key(&s.vehicle_id))
+                    .congestion_control(CongestionControl::Drop)
+                    .priority(st.priority())
+                    .express(true)
+                    .reliability(Reliability::BestEffort)
+                    .wait()
+                    .map_err(|err| {
+                        format!(
+                            "cannot declare the publisher of {} on lane {lane}: {err}",
+                            st.key(&s.vehicle_id)
+                        )
+                    })?;
+                pubs[stream_index(*st)].push(p);
+            }
+        }
+        Ok(Lanes {
+            sessions,
+            subs,
+            pubs,
+        })
+    }
+
+    /// The Zenoh ids of the peers the sessions are joined to now.
+    fn peers(&self) -> Vec<zenoh::session::ZenohId> {
+        self.sessions
+            .iter()
+            .flat_map(|z| z.info().peers_zid().wait())
+            .collect()
+    }
+
+    /// Undeclares everything and closes the sessions.
+    fn close(&mut self) {
+        self.subs.clear();
+        self.pubs.clear();
+        for z in self.sessions.drain(..) {
+            let _ = z.close().wait();
+        }
+    }
+}
+
+/// The ground's check for a restarted vehicle link: a session opened on the
+/// side while the vehicle is silent, which reports the peer it reached
+/// (none within [`PROBE_WAIT`]: the WiFi is down, nothing to do).
+#[derive(Default)]
+struct Probe {
+    running: Option<std::thread::JoinHandle<Vec<zenoh::session::ZenohId>>>,
+    next_ns: u64,
+}
+
+impl Probe {
+    fn take(&mut self) -> Option<std::thread::JoinHandle<Vec<zenoh::session::ZenohId>>> {
+        self.running.take()
+    }
+}
+
+/// The vehicle silent this long \[ns\] (no valid heartbeat or message:
+/// three heartbeats and the feedback streams between them) starts a probe.
+/// Before the link's own loss limit (`monitor::PEER_MAX_AGE_NS`, 100 ms) on
+/// purpose: a probe that finds the same peer changes nothing, so an early
+/// one costs a handshake, and a late one costs the operator time.
+pub const PROBE_AFTER_NS: u64 = 3 * HEARTBEAT_PERIOD_NS;
+/// Probes at most this often \[ns\] while the vehicle stays silent.
+pub const PROBE_PERIOD_NS: u64 = 250_000_000;
+/// How long a probe waits for its session to reach a peer.
+const PROBE_WAIT: Duration = Duration::from_millis(200);
+
+/// Ground side: the vehicle's link restarted (a new process, a new Zenoh
+/// id) while our sessions still hold the dead one's, which Zenoh keeps for
+/// its lease (`zconfig::LEASE_MS`, 2 s) before redialling. When the vehicle
+/// is silent a probe session dials; if it reaches a peer none of our lanes
+/// is joined to, the lanes are reopened at once. In a partition the probe
+/// reaches nothing and the lanes are kept; after a host stall the probe
+/// reaches the same peer and is dropped.
+fn redial_if_the_vehicle_restarted(
+    s: &Setup,
+    ring: &Arc<RxRing>,
+    lanes: &mut Lanes,
+    core: &mut Core,
+    probe: &mut Probe,
+    now: u64,
+) {
+    if probe.running.as_ref().is_some_and(|h| h.is_finished()) {
+        let Some(h) = probe.running.take() else {
+            return;
+        };
+        let reached = h.join().unwrap_or_default();
+        let ours = lanes.peers();
+        if let Some(new) = reached.iter().find(|z| !ours.contains(z)) {
+            info!(
+                "{}: the vehicle link restarted (peer {new}, our lanes on {ours:?}): reopening the lanes",
+                core.bin
+            );
+            // Keep one (empty) publisher list per stream: `Core::send`
+            // indexes them.
+            for p in core.pubs.iter_mut() {
+                p.clear();
+            }
+            lanes.close();
+            match Lanes::open(s, ring) {
+                Ok(mut l) => {
+                    core.pubs = std::mem::take(&mut l.pubs);
+                    *lanes = l;
+                }
+                Err(e) => warn!("{}: reopening the lanes: {e}", core.bin),
+            }
+        }
+        return;
+    }
+    let silent = core.monitor.silent_for(now) >= PROBE_AFTER_NS;
+    if !silent || probe.running.is_some() || now < probe.next_ns {
+        return;
+    }
+    probe.next_ns = now + PROBE_PERIOD_NS;
+    let config = s.config.clone();
+    probe.running = std::thread::Builder::new()
+        .name("link-probe".into())
+        .spawn(move || {
+            let Ok(z) = zenoh::open(config).wait() else {
+                return Vec::new();
+            };
+            let end = std::time::Instant::now() + PROBE_WAIT;
+            let mut peers = Vec::new();
+            while peers.is_empty() && std::time::Instant::now() < end {
+                std::thread::sleep(Duration::from_millis(1));
+                peers = z.info().peers_zid().wait().collect();
+            }
+            let _ = z.close().wait();
+            peers
+        })
+        .map_err(|e| warn!("{}: no probe thread: {e}", core.bin))
+        .ok();
 }
 
 fn advance(next: u64, period: u64, now: u64) -> u64 {
