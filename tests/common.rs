@@ -77,6 +77,25 @@ impl Flight {
         format!("{}gs_", self.domain)
     }
 
+    /// The `wall` scenario flown for `duration_s` instead of its 14 s (the
+    /// operator's inputs unchanged, then rest), written into the flight's
+    /// directory as `name`.toml; returns its path.
+    pub fn wall_lasting(&self, duration_s: u32, name: &str) -> String {
+        let wall = std::fs::read_to_string(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/wall.toml"),
+        )
+        .unwrap();
+        assert!(wall.contains("duration_s = 14.0"));
+        let scen = self.out.join(format!("{name}.toml"));
+        std::fs::write(
+            &scen,
+            wall.replace("duration_s = 14.0", &format!("duration_s = {duration_s}.0"))
+                .replace("name = \"wall\"", &format!("name = \"{name}\"")),
+        )
+        .unwrap();
+        scen.display().to_string()
+    }
+
     /// `haptop sim SCENARIO --out … --vehicle-domain …` as a child.
     pub fn start(&self, scenario: &str, extra: &[&str]) -> Child {
         self.start_exe(&haptop(), scenario, extra)

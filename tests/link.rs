@@ -145,19 +145,8 @@ fn sixty_second_lossy_flight_has_no_false_link_loss() {
     let _one = flight_lock();
     let _machine = file_flight_lock();
     let f = Flight::new("ln-60s");
-    let wall = std::fs::read_to_string(
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/wall.toml"),
-    )
-    .unwrap();
-    assert!(wall.contains("duration_s = 14.0"));
-    let scen = f.out.join("lossy60.toml");
-    std::fs::write(
-        &scen,
-        wall.replace("duration_s = 14.0", "duration_s = 60.0")
-            .replace("name = \"wall\"", "name = \"lossy60\""),
-    )
-    .unwrap();
-    let child = f.start(scen.to_str().unwrap(), &["--link-impair", LOSSY]);
+    let scen = f.wall_lasting(60, "lossy60");
+    let child = f.start(&scen, &["--link-impair", LOSSY]);
     let r = finish_within(&f, child, Duration::from_secs(180));
     let link_events: Vec<&serde_json::Value> = r
         .events
@@ -205,19 +194,8 @@ fn killed_link_ends_are_back_within_300ms_and_the_vehicle_holds() {
     let _one = flight_lock();
     let _machine = file_flight_lock();
     let f = Flight::new("ln-kill");
-    let wall = std::fs::read_to_string(
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/wall.toml"),
-    )
-    .unwrap();
-    assert!(wall.contains("duration_s = 14.0"));
-    let scen = f.out.join("wall20.toml");
-    std::fs::write(
-        &scen,
-        wall.replace("duration_s = 14.0", "duration_s = 20.0")
-            .replace("name = \"wall\"", "name = \"wall20\""),
-    )
-    .unwrap();
-    let child = f.start(scen.to_str().unwrap(), &["--link"]);
+    let scen = f.wall_lasting(20, "wall20");
+    let child = f.start(&scen, &["--link"]);
     f.wait_for_pids(Duration::from_secs(120));
     let t0 = Instant::now();
     let mut kills = Vec::new();

@@ -117,6 +117,14 @@ fn start_proxy(
     (proxy, port)
 }
 
+/// SIGTERMs the proxy, which must exit 0 with its final report; returns it.
+fn stop_and_report(proxy: &mut std::process::Child, report: &std::path::Path) -> serde_json::Value {
+    signal(proxy.id(), libc::SIGTERM);
+    let st = wait_timeout(proxy, Duration::from_secs(5)).expect("netem did not stop");
+    assert!(st.success(), "{st}");
+    serde_json::from_str(&std::fs::read_to_string(report).unwrap()).unwrap()
+}
+
 #[test]
 fn netem_loses_delays_and_partitions_as_asked() {
     let echo = EchoServer::start();
@@ -190,11 +198,7 @@ fn netem_loses_delays_and_partitions_as_asked() {
     assert!(healed > 150, "{healed}/500 after the partition healed");
 
     // (3) SIGTERM: exits 0 with a final report
-    signal(pid, libc::SIGTERM);
-    let st = wait_timeout(&mut proxy, Duration::from_secs(5)).expect("netem did not stop");
-    assert!(st.success(), "{st}");
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let r = stop_and_report(&mut proxy, &report);
     eprintln!("netem report: {r}");
     let up_loss = r["up"]["lost"].as_f64().unwrap()
         / (r["up"]["received"].as_f64().unwrap() - r["up"]["partitioned"].as_f64().unwrap());
@@ -241,11 +245,7 @@ fn netem_gives_an_idle_clients_slot_to_a_new_address() {
     std::thread::sleep(Duration::from_millis(1_200));
     let (got, _) = exchange(&late, 5, Duration::from_millis(100));
     assert!(got >= 4, "{got}/5 echoes once a slot was idle");
-    signal(proxy.id(), libc::SIGTERM);
-    let st = wait_timeout(&mut proxy, Duration::from_secs(5)).expect("netem did not stop");
-    assert!(st.success(), "{st}");
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let r = stop_and_report(&mut proxy, &report);
     assert_eq!(r["clients"], 16, "{r}");
     drop(echo);
     let _ = std::fs::remove_dir_all(dir);

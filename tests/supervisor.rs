@@ -348,19 +348,8 @@ fn sixty_second_nominal_flight_has_no_false_alarm() {
     let _one = flight_lock();
     let _machine = file_flight_lock();
     let f = Flight::new("sv-60s");
-    let wall = std::fs::read_to_string(
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/wall.toml"),
-    )
-    .unwrap();
-    assert!(wall.contains("duration_s = 14.0"));
-    let scen = f.out.join("nominal60.toml");
-    std::fs::write(
-        &scen,
-        wall.replace("duration_s = 14.0", "duration_s = 60.0")
-            .replace("name = \"wall\"", "name = \"nominal60\""),
-    )
-    .unwrap();
-    let child = f.start(scen.to_str().unwrap(), &[]);
+    let scen = f.wall_lasting(60, "nominal60");
+    let child = f.start(&scen, &[]);
     let r = finish_within(&f, child, Duration::from_secs(150));
     let ev = f.json("events.json");
     let hovers: Vec<&serde_json::Value> = r

@@ -233,6 +233,21 @@ pub fn judge(r: &LoopRow, b: Budgets) -> String {
     why.join("; ")
 }
 
+/// The cyclictest run of a reference (`Reference` as JSON) at the loop's
+/// own period and priority (two loops share 5 ms).
+fn reference_run<'a>(
+    reference: &'a serde_json::Value,
+    service: &str,
+    period_us: u64,
+) -> Option<&'a serde_json::Value> {
+    let prio = ipc_types::service_by_name(service).map(|(_, s)| u64::from(s.rt_priority));
+    reference["runs"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .find(|c| c["period_us"].as_u64() == Some(period_us) && c["priority"].as_u64() == prio)
+}
+
 /// The loop rows of a `health.json` (spawn mode), judged.
 pub fn loops_from_health(h: &serde_json::Value, b: Budgets, duration_s: f64) -> Vec<LoopRow> {
     let mut out = Vec::new();
@@ -265,15 +280,7 @@ pub fn loops_from_health(h: &serde_json::Value, b: Budgets, duration_s: f64) -> 
             over_budget: String::new(),
         };
         // cyclictest at this loop's own period *and* priority.
-        let prio = ipc_types::service_by_name(name).map(|(_, s)| u64::from(s.rt_priority));
-        if let Some(c) = h["reference"]["runs"]
-            .as_array()
-            .into_iter()
-            .flatten()
-            .find(|c| {
-                c["period_us"].as_u64() == Some(row.period_us) && c["priority"].as_u64() == prio
-            })
-        {
+        if let Some(c) = reference_run(&h["reference"], name, row.period_us) {
             let p999 = c["p999_us"].as_f64().unwrap_or(0.0);
             row.cyclictest_p999_us = p999;
             row.p999_vs_cyclictest = if p999 > 0.0 {
@@ -320,7 +327,6 @@ pub fn svg(loops: &[LoopRow], reference: &serde_json::Value) -> String {
         );
     }
     let colors = ["#1f77b4", "#2ca02c", "#ff7f0e", "#d62728"];
-    let runs = reference["runs"].as_array().cloned().unwrap_or_default();
     for (i, r) in loops.iter().enumerate() {
         let y0 = 50.0 + row_h * i as f64;
         s += &format!(
@@ -330,20 +336,14 @@ pub fn svg(loops: &[LoopRow], reference: &serde_json::Value) -> String {
             r.period_us
         );
         let ours = [r.wake_p50_us, r.wake_p99_us, r.wake_p999_us, r.wake_max_us];
-        let prio = ipc_types::service_by_name(&r.service).map(|(_, s)| u64::from(s.rt_priority));
-        let cyc = runs
-            .iter()
-            .find(|c| {
-                c["period_us"].as_u64() == Some(r.period_us) && c["priority"].as_u64() == prio
-            })
-            .map(|c| {
-                [
-                    c["p50_us"].as_f64().unwrap_or(0.0),
-                    c["p99_us"].as_f64().unwrap_or(0.0),
-                    c["p999_us"].as_f64().unwrap_or(0.0),
-                    c["max_us"].as_f64().unwrap_or(0.0),
-                ]
-            });
+        let cyc = reference_run(reference, &r.service, r.period_us).map(|c| {
+            [
+                c["p50_us"].as_f64().unwrap_or(0.0),
+                c["p99_us"].as_f64().unwrap_or(0.0),
+                c["p999_us"].as_f64().unwrap_or(0.0),
+                c["max_us"].as_f64().unwrap_or(0.0),
+            ]
+        });
         for (k, (vals, label, dy)) in [(Some(ours), "loop", 0.0), (cyc, "cyclictest", 28.0)]
             .into_iter()
             .enumerate()

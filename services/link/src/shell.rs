@@ -606,7 +606,7 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
     );
     core.pubs.clear();
     lanes.close();
-    if let Some(p) = probe.take() {
+    if let Some(p) = probe.running.take() {
         let _ = p.join();
     }
     drop(io);
@@ -749,12 +749,6 @@ struct Probe {
     next_ns: u64,
 }
 
-impl Probe {
-    fn take(&mut self) -> Option<std::thread::JoinHandle<Vec<zenoh::session::ZenohId>>> {
-        self.running.take()
-    }
-}
-
 /// The vehicle silent this long \[ns\] (no valid heartbeat or message:
 /// three heartbeats and the feedback streams between them) starts a probe.
 /// Before the link's own loss limit (`monitor::PEER_MAX_AGE_NS`, 100 ms) on
@@ -781,10 +775,7 @@ fn redial_if_the_vehicle_restarted(
     probe: &mut Probe,
     now: u64,
 ) {
-    if probe.running.as_ref().is_some_and(|h| h.is_finished()) {
-        let Some(h) = probe.running.take() else {
-            return;
-        };
+    if let Some(h) = probe.running.take_if(|h| h.is_finished()) {
         let reached = h.join().unwrap_or_default();
         let ours = lanes.peers();
         if let Some(new) = reached.iter().find(|z| !ours.contains(z)) {
