@@ -26,6 +26,7 @@ use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
 use iceoryx2::service::builder::publish_subscribe::{
     PublishSubscribeCreateError, PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
 };
@@ -203,6 +204,11 @@ fn is_transient(e: &PublishSubscribeOpenOrCreateError) -> bool {
     )
 }
 
+/// Samples a [`Sub`] borrows at once: the newest it holds, and the next
+/// one for the instant of a `receive` (iceoryx2's default, made explicit:
+/// the publisher's pool is sized for it).
+pub const SUB_MAX_BORROWED: usize = 2;
+
 /// Opens, or creates, the service of `T::TOPIC` with its QoS.
 fn open_service<T: TopicOf>(node: &IpcNode) -> Result<PsFactory<RtIpc, T, ()>, Error> {
     let q = T::TOPIC;
@@ -217,6 +223,7 @@ fn open_service<T: TopicOf>(node: &IpcNode) -> Result<PsFactory<RtIpc, T, ()>, E
             .subscriber_max_buffer_size(q.buffer)
             .max_publishers(q.max_publishers)
             .max_subscribers(q.max_subscribers)
+            .subscriber_max_borrowed_samples(SUB_MAX_BORROWED)
             .open_or_create();
         match r {
             Ok(f) => return Ok(f),
@@ -401,14 +408,24 @@ pub fn is_fresh(t_ns: u64, now_ns: u64, max_age_ns: u64) -> bool {
         && now_ns.saturating_sub(t_ns) <= max_age_ns.saturating_add(cycle_lateness_ns())
 }
 
-/// A subscriber of `T` that keeps a copy of the newest sample.
+/// A subscriber of `T` that holds the newest sample in place, in the
+/// publisher's shared memory: zero-copy on the receiving side too. Every
+/// older sample is returned to its publisher as soon as a newer one arrives,
+/// so a `Sub` borrows at most one chunk between polls (two for the instant
+/// of a `receive`: [`SUB_MAX_BORROWED`], which the publisher's pool is
+/// sized for).
+///
+/// A held sample stays valid when its publisher dies: iceoryx2 keeps the
+/// connection (and its data-segment mapping) of a departed publisher while
+/// a sample of it is borrowed, and removes it once the sample is dropped.
 /// `T: Default` is the all-zero sample (`seq` 0 = never published) for every
 /// ipc-types sample.
 pub struct Sub<T: TopicOf + Default> {
+    // Declared first, so it is dropped (and the chunk returned) before the
+    // subscriber port it came from.
+    latest: Option<Sample<RtIpc, T, ()>>,
     subscriber: Subscriber<RtIpc, T, ()>,
     _service: PsFactory<RtIpc, T, ()>,
-    latest: T,
-    have: bool,
     received: u64,
     errors: u64,
 }
@@ -417,7 +434,7 @@ impl<T: TopicOf + Default> fmt::Debug for Sub<T> {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("Sub")
             .field("topic", &T::TOPIC.name)
-            .field("have", &self.have)
+            .field("have", &self.latest.is_some())
             .field("received", &self.received)
             .finish()
     }
@@ -439,26 +456,25 @@ impl<T: TopicOf + Default> Sub<T> {
                 cause,
             })?;
         Ok(Self {
+            latest: None,
             subscriber,
             _service: service,
-            latest: T::default(),
-            have: false,
             received: 0,
             errors: 0,
         })
     }
 
-    /// Drains every pending sample into the cached newest one. Returns
-    /// whether a new sample arrived. No allocation in steady state; each
-    /// received sample is returned to the publisher immediately.
+    /// Drains every pending sample, keeping the newest (in place, not
+    /// copied). Returns whether a new sample arrived. No allocation in
+    /// steady state; each superseded sample is returned to its publisher at
+    /// once.
     #[inline]
     pub fn poll(&mut self) -> Result<bool, Error> {
         let mut got = false;
         loop {
             match self.subscriber.receive() {
                 Ok(Some(sample)) => {
-                    self.latest = *sample.payload();
-                    self.have = true;
+                    self.latest = Some(sample);
                     self.received += 1;
                     got = true;
                 }
@@ -483,11 +499,10 @@ impl<T: TopicOf + Default> Sub<T> {
         loop {
             match self.subscriber.receive() {
                 Ok(Some(sample)) => {
-                    self.latest = *sample.payload();
-                    self.have = true;
+                    f(sample.payload());
+                    self.latest = Some(sample);
                     self.received += 1;
                     n += 1;
-                    f(&self.latest);
                 }
                 Ok(None) => return Ok(n),
                 Err(cause) => {
@@ -504,11 +519,7 @@ impl<T: TopicOf + Default> Sub<T> {
     /// The newest sample ever received, however old.
     #[inline]
     pub fn latest(&self) -> Option<&T> {
-        if self.have {
-            Some(&self.latest)
-        } else {
-            None
-        }
+        self.latest.as_ref().map(|s| s.payload())
     }
 
     /// The newest sample if it is fresh at `now_ns` under `max_age_ns` (see
@@ -543,8 +554,9 @@ impl<T: TopicOf + Default> Sub<T> {
         let end = now_ns() + timeout_ms * 1_000_000;
         loop {
             let _ = self.poll();
-            if self.have || now_ns() >= end {
-                return self.have;
+            let have = self.latest.is_some();
+            if have || now_ns() >= end {
+                return have;
             }
             std::thread::sleep(std::time::Duration::from_millis(1));
         }

@@ -513,3 +513,55 @@ fn freshness_allows_the_cycles_own_lateness_and_no_more() {
     assert!(!is_fresh(now + 10 * ms, now, 50 * ms));
     set_cycle_lateness_ns(0);
 }
+
+/// `Sub` holds the newest sample in the publisher's memory (zero-copy): the
+/// held sample never changes under the reader however much the publisher
+/// publishes meanwhile, the publisher never runs out of chunks because of
+/// it, and each poll hands over the newest sample whole.
+#[test]
+fn a_held_sample_is_the_newest_whole_and_untouched_by_later_publishing() {
+    let prefix = domain("held");
+    let _guard = DomainGuard(prefix.clone());
+    let node = open_node("held", &prefix).expect("node");
+    let mut publ = Pub::<LaserScan>::new(&node).expect("pub");
+    let mut sub = Sub::<LaserScan>::new(&node).expect("sub");
+    let mut last_published = 0;
+    for round in 0..200u64 {
+        // publish 1 to 40 scans between polls (more than the pool holds)
+        for k in 0..1 + round % 40 {
+            let hint = round * 100 + k;
+            let mut s = scan_for(hint);
+            publ.publish(&mut s)
+                .expect("publish never runs out of chunks");
+            last_published = hint;
+        }
+        assert!(sub.poll().expect("poll"));
+        // in place: the sample is not inside the Sub (a copy would be)
+        let at = sub.latest().expect("latest") as *const LaserScan as usize;
+        let own = &sub as *const Sub<LaserScan> as usize;
+        assert!(
+            at + std::mem::size_of::<LaserScan>() <= own
+                || at >= own + std::mem::size_of::<Sub<LaserScan>>(),
+            "the newest sample was copied into the Sub"
+        );
+        let held = *sub.latest().expect("latest");
+        let want = scan_for(last_published);
+        assert_eq!(held.sensor_t_ms, want.sensor_t_ms, "round {round}");
+        assert_eq!(held.ranges_mm, want.ranges_mm, "round {round}");
+        // the publisher goes on; the held sample is not overwritten
+        for k in 0..30 {
+            let mut s = scan_for(1_000_000 + k);
+            publ.publish(&mut s)
+                .expect("publish while a sample is held");
+        }
+        let still = sub.latest().expect("still held");
+        assert_eq!(still.ranges_mm, held.ranges_mm, "round {round}");
+        assert_eq!(still.seq, held.seq);
+        // drain those too, so the next round starts from its own scans
+        assert!(sub.poll().expect("poll"));
+        assert_eq!(sub.latest().expect("latest").sensor_t_ms, 1_000_029 * 25);
+    }
+    drop((publ, sub));
+    drop(node);
+    assert_domain_clean(&prefix);
+}

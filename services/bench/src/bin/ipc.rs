@@ -14,8 +14,12 @@
 //!   socket middleware waits (the wake-up of the blocked reader included);
 //!
 //! with a payload of `size_of::<T>()` bytes, the pinging thread on CPU 0 and
-//! the echo on CPU 1; every receiver copies the
-//! whole payload out (a consumer reads it). One-way = round trip / 2.
+//! the echo on CPU 1. Every sender produces the whole payload each time (a
+//! zero-copy sender writes it into its loan; a socket sender's kernel copies
+//! it). A zero-copy receiver reads the stamp where the sample lies, as our
+//! `Sub` hands it to a service; a socket receiver gets the payload copied
+//! into its buffer, which is how a socket delivers it. One-way = round trip
+//! / 2.
 //! Prints one JSON document: per type and transport p50/p99 \[ns\].
 
 use haptop_bench::quantile;
@@ -120,14 +124,17 @@ fn ours<T: TopicOf + Default + Send>(n: usize, a: &str, b: &str) -> Result<Vec<f
         let nb = haptop_runtime::open_node("bench_echo", &b2).map_err(|e| e.to_string())?;
         let mut sub = Sub::<T>::new(&na).map_err(|e| e.to_string())?;
         let mut publ = Pub::<T>::new(&nb).map_err(|e| e.to_string())?;
+        let mut reply = T::default();
         bar2.wait();
         let mut last = 0;
         while !stop2.load(std::sync::atomic::Ordering::Relaxed) {
             if sub.poll().map_err(|e| e.to_string())? {
-                let mut s = *sub.latest().expect("polled");
-                if s.t_ns() != last {
-                    last = s.t_ns();
-                    publ.publish_stamped(&mut s).map_err(|e| e.to_string())?;
+                let t = sub.latest().map_or(0, |s| s.t_ns());
+                if t != last {
+                    last = t;
+                    reply.stamp(t, 0);
+                    publ.publish_stamped(&mut reply)
+                        .map_err(|e| e.to_string())?;
                 }
             } else {
                 std::hint::spin_loop();
@@ -191,8 +198,8 @@ fn raw<T: TopicOf + Default + Send>(n: usize, domain: &str) -> Result<Vec<f64>, 
         while !stop2.load(std::sync::atomic::Ordering::Relaxed) {
             match sub.receive().map_err(err("receive"))? {
                 Some(s) => {
-                    // A consumer reads the payload: copy it out, as Sub does.
-                    let out: T = *s.payload();
+                    let mut out = T::default();
+                    out.stamp(s.payload().t_ns(), 0);
                     drop(s);
                     let l = publ.loan_uninit().map_err(err("loan"))?;
                     l.write_payload(out).send().map_err(err("send"))?;
@@ -219,8 +226,7 @@ fn raw<T: TopicOf + Default + Send>(n: usize, domain: &str) -> Result<Vec<f64>, 
         Box::new(move || {
             let mut last = None;
             while let Some(s) = sub.receive().map_err(err("receive"))? {
-                let v: T = *s.payload();
-                last = Some(std::hint::black_box(v).t_ns());
+                last = Some(s.payload().t_ns());
             }
             Ok(last)
         }),
