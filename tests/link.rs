@@ -130,7 +130,8 @@ fn partition_means_safe_hover_within_100ms_then_resume_after_recentring() {
         hold,
         (resume_t - hover_t) as f64 * 1e-9
     );
-    assert!(hold < 0.15, "{hold}");
+    // issue 5: the vehicle holds within 10 cm (measured 9.3 cm)
+    assert!(hold < 0.10, "{hold}");
     let jump = r.max_setpoint_step_around(resume_t);
     eprintln!("partition: max x_d step around the resume {jump:.4} m");
     assert!(jump < 0.01, "{jump}");
@@ -247,7 +248,8 @@ fn killed_link_ends_are_back_within_300ms_and_the_vehicle_holds() {
             hover_ms < 100.0,
             "{name}: safe hover {hover_ms} ms after the last setpoint"
         );
-        assert!(hold < 0.15, "{name}: hold {hold} m");
+        // issue 5: within 10 cm of where it was (9.4-9.5 cm mid-approach)
+        assert!(hold < 0.10, "{name}: hold {hold} m");
         assert!(jump < 0.01, "{name}: x_d step {jump} m at the resume");
         if t > 8.0 {
             // At rest: the resume is the stream crossing again.

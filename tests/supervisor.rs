@@ -62,8 +62,9 @@ fn link_loss_means_safe_hover_then_resume_after_recentring() {
         kill_to_resume > 4.0,
         "resumed {kill_to_resume:.2} s after the kill, before the release"
     );
-    // The hold: x_d is frozen where the vehicle was; the vehicle, flying at
-    // ~0.4 m/s when the link died, brakes onto it (overshoot) and settles.
+    // The hold: x_d is re-based where the vehicle was and braked to a stop;
+    // the vehicle, flying at ~0.6 m/s when the link died, stops past it
+    // (overshoot), comes back and settles.
     let hold = r.max_displacement(hover_t, resume_t);
     let settled = r.max_tracking(hover_t + 2_500 * MS, resume_t);
     eprintln!(
@@ -72,10 +73,11 @@ fn link_loss_means_safe_hover_then_resume_after_recentring() {
         settled,
         (resume_t - hover_t) as f64 * 1e-9
     );
-    // Issue 5 asks 10 cm; measured 10-12 cm here: the braking overshoot of
-    // a step freeze of x_d at 0.4 m/s (see the closing note). Bound it at
-    // 15 cm so a regression shows, and require the settled hold.
-    assert!(hold < 0.15, "{hold}");
+    // Issue 5: within 10 cm. Measured 9.3-9.4 cm entering at ~0.6 m/s:
+    // x_d braked at safe_hover_brake_mps2 plus the autopilot's attitude lag
+    // (services/sim/tests/safe_hover.rs gives the in-process worst case,
+    // 9.55 cm). Then the settled hold.
+    assert!(hold < 0.10, "{hold}");
     assert!(settled < 0.02, "{settled}");
     // no setpoint jump when control resumes: x_d continuous across it
     let jump = r.max_setpoint_step_around(resume_t);

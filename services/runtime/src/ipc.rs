@@ -7,7 +7,8 @@
 //!   [`crate::shutdown`] owns SIGINT/SIGTERM.
 //! - [`Pub<T>`] / [`Sub<T>`]: open-or-create the topic of `T` with exactly the
 //!   QoS of `T::TOPIC` (history, subscriber buffer, max publishers, max
-//!   subscribers), so every process agrees on it; a service that exists with
+//!   subscribers) and [`SUB_MAX_BORROWED`], so every process agrees on it; a
+//!   `Sub` holds the newest sample in place (zero-copy); a service that exists with
 //!   different QoS or another type version fails to open with an error that
 //!   says so. Transient races (two processes creating the same service at
 //!   once, a service being torn down while opened) are retried for up to 1 s.
@@ -417,7 +418,12 @@ pub fn is_fresh(t_ns: u64, now_ns: u64, max_age_ns: u64) -> bool {
 ///
 /// A held sample stays valid when its publisher dies: iceoryx2 keeps the
 /// connection (and its data-segment mapping) of a departed publisher while
-/// a sample of it is borrowed, and removes it once the sample is dropped.
+/// a sample of it is borrowed. It removes that connection on a `receive`
+/// after the sample was replaced, or when the `Sub` is dropped; until then
+/// the departed publisher's segment (one pool, e.g. 35 chunks) stays mapped
+/// and its connection file stays in /dev/shm. Chunks are mapped read-only
+/// on the receiving side and never reused while borrowed, so a check of a
+/// held sample and its later use see the same bytes.
 /// `T: Default` is the all-zero sample (`seq` 0 = never published) for every
 /// ipc-types sample.
 pub struct Sub<T: TopicOf + Default> {

@@ -1,16 +1,17 @@
 //! Issue 5, "Link loss … the vehicle holds within 10 cm", as physics: the
 //! in-process closed loop (the same trajectory, controller, autopilot and
 //! vehicle models as the multi-process flight) enters safe hover at every
-//! phase of the wall scenario's approach (every 0.25 s from 1 s to 5 s, up
+//! phase of the wall scenario's approach (every 50 ms from 1 s to 5 s, up
 //! to 0.62 m/s, before the wall is within d*: inside d* avoidance still
 //! acts in safe hover and pushes the vehicle back out to d*, on purpose),
 //! and the vehicle must stay within 10 cm of where it was.
 //!
-//! Measured: 10.00 cm at worst (entry at 1.5 s, 0.615 m/s). The stop is
-//! bounded by the autopilot's attitude response, not by the setpoint:
-//! braking x_d at 0.5, 0.75, 1, 1.5, 2 and 3 × a_max gave 14.5, 11.2,
-//! 10.0, 9.6, 9.8 and 11.7 cm. The bound below has 5 mm of margin over
-//! that figure so that the test catches a regression, not rounding.
+//! Measured: 9.55 cm at worst (entry at 1.7 s, 0.613 m/s) with the default
+//! `safe_hover_brake_mps2` = 5 m/s². The stop is bounded by the autopilot's
+//! attitude response, not by the setpoint: braking x_d at 3, 4.8, 5, 5.5,
+//! 6 and 6.6 m/s² gave 10.2, 9.57, 9.55, 9.54, 9.8 and 10.5 cm (see the
+//! parameter's doc). The multi-process flights add the detection and
+//! command path (a few ms at 0.6 m/s, a few mm).
 
 use sim::flight::{Flight, FlightParams};
 use sim::scenario::Scenario;
@@ -40,8 +41,8 @@ fn hold_after(t_entry_s: f64, hold_s: f64) -> (f64, f64) {
 #[test]
 fn safe_hover_holds_within_10cm_at_every_phase_of_the_approach() {
     let mut worst: (f64, f64, f64) = (0.0, 0.0, 0.0);
-    for k in 0..17 {
-        let t = 1.0 + 0.25 * k as f64;
+    for k in 0..81 {
+        let t = 1.0 + 0.05 * k as f64;
         let (d, v) = hold_after(t, 4.0);
         eprintln!("safe hover at t = {t:.1} s, speed {v:.3} m/s: max displacement {d:.4} m");
         if d > worst.0 {
@@ -52,5 +53,5 @@ fn safe_hover_holds_within_10cm_at_every_phase_of_the_approach() {
         "worst hold {:.4} m (entry at {:.1} s, {:.3} m/s)",
         worst.0, worst.1, worst.2
     );
-    assert!(worst.0 < 0.105, "{worst:?}");
+    assert!(worst.0 < 0.0975, "{worst:?}");
 }

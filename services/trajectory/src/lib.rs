@@ -34,7 +34,7 @@ pub const MAX_ABS_INPUT: f64 = 1.0e6;
 
 /// Safe-hover entry re-bases `x_d` onto the vehicle; when `x_d` was within
 /// this distance of it \[m\] (the vehicle is tracking it) the filter keeps
-/// its velocity and brakes it to a stop at `a_max`; farther away (a setpoint
+/// its velocity and brakes it to a stop at `safe_hover_brake_mps2`; farther away (a setpoint
 /// the vehicle is not tracking) it starts at rest. 0.3 m is several times the worst tracking error
 /// of a nominal flight (≈ 0.1 m in the hallway) and well below the closest
 /// allowed approach to an obstacle.
@@ -68,6 +68,21 @@ pub struct TrajParams {
     pub k_ob_per_s: f64,
     /// Rate limit of the yaw reference \[rad/s\]. Default 0.8, range (0, 2π].
     pub yaw_rate_max_radps: f64,
+    /// Deceleration of `ẋ̂_r` to a stop on safe-hover entry \[m/s²\]
+    /// (`hold_translation` and input faults brake at `a_max_mps2`). Default
+    /// 5.0 (a 27° tilt, inside the controller's 35° cone), range (0, 50].
+    ///
+    /// The vehicle stops where its attitude response lets it: x_d braked
+    /// at 3 m/s² comes to rest 6 cm past the entry point and the vehicle,
+    /// ~0.1 s behind its thrust-direction command, overshoots it by 4 cm;
+    /// braked harder, x_d stops sooner and the vehicle overshoots it more.
+    /// On the Flybox model, from 0.61 m/s (the `wall` approach), the worst
+    /// hold over the approach (`sim/tests/safe_hover.rs`, entries every
+    /// 50 ms) is 10.2 cm at 3 m/s², 9.55 cm from 4.8 to 5.5 m/s², 9.8 cm
+    /// at 6 and 10.5 cm at 6.6. A lag-shaped profile (the modelled vehicle
+    /// deceleration as x_d, the step as feed-forward) was worse, 9.5 to
+    /// 13 cm with up to 9 cm of height lost to the attitude lag.
+    pub safe_hover_brake_mps2: f64,
 }
 
 impl Default for TrajParams {
@@ -78,6 +93,7 @@ impl Default for TrajParams {
             k_p_per_s2: 4.0,
             k_ob_per_s: 20.0,
             yaw_rate_max_radps: 0.8,
+            safe_hover_brake_mps2: 5.0,
         }
     }
 }
@@ -124,6 +140,13 @@ impl TrajParams {
             "yaw reference rate limit",
             yaw_rate_max_radps
         ),
+        cs::param_f!(
+            "safe_hover_brake_mps2",
+            "m/s^2",
+            cs::oc(0.0, 50.0),
+            "deceleration of the reference to a stop on safe-hover entry",
+            safe_hover_brake_mps2
+        ),
     ];
 }
 
@@ -157,6 +180,13 @@ impl TrajParams {
             0.0,
             2.0 * std::f64::consts::PI,
             "rad/s",
+        )?;
+        check_open_closed(
+            "safe_hover_brake_mps2",
+            self.safe_hover_brake_mps2,
+            0.0,
+            50.0,
+            "m/s^2",
         )?;
         Ok(())
     }
@@ -222,7 +252,7 @@ pub struct TrajOutput {
     /// Added field: `ẋ̂_r` of Eq. (4) \[m/s\], |·| ≤ `v_max_mps`.
     pub xr_hat_dot: [f64; 3],
     /// Added field: `ẍ̂_r` of Eq. (4) as realised by the integration \[m/s²\],
-    /// |·| ≤ `a_max_mps2`. Zero on the safe-hover entry step (a reset).
+    /// |·| ≤ `a_max_mps2` (≤ `safe_hover_brake_mps2` in safe hover).
     pub xr_hat_ddot: [f64; 3],
     /// Added field: the generator was in safe hover when this was produced.
     /// Carry it through IPC so a restarted generator does not treat an ongoing
@@ -311,8 +341,8 @@ impl TrajectoryGenerator {
     ///   way at most `yaw_rate_max_radps`; NaN target = hold the yaw reference.
     ///
     /// Modes: `safe_hover` (entry sets `x_d = x_vehicle` (`∫v̂_ob` folded into
-    /// `x̂_r`) and brakes `ẋ̂_r` at `a_max` to a stop: `x_d` comes to rest
-    /// `|ẋ̂_r|²/(2 a_max)` past the vehicle's position and stays there; when
+    /// `x̂_r`) and brakes `ẋ̂_r` at `b = safe_hover_brake_mps2` to a stop: `x_d`
+    /// comes to rest `|ẋ̂_r|²/(2 b)` past the vehicle's position and stays there; when
     /// `x_d` was more than [`SAFE_HOVER_REBASE_M`] from `x_vehicle`, `ẋ̂_r`
     /// starts at zero instead. Then `x_r` and the yaw target are
     /// ignored while `v̂_ob` still acts; on exit `∫v̂_ob` is folded into
@@ -355,7 +385,7 @@ impl TrajectoryGenerator {
                 // The vehicle is tracking x_d: hold where the vehicle IS
                 // (x_d may lead it by the tracking error), keeping the
                 // filter's velocity, which the vehicle is flying, and brake
-                // it to a stop at a_max below: a smooth deceleration the
+                // it to a stop at safe_hover_brake_mps2 below: a smooth deceleration the
                 // vehicle can follow, not a velocity step it would overshoot.
                 self.xr_hat = v3(inp.x_vehicle);
             } else {
@@ -380,12 +410,18 @@ impl TrajectoryGenerator {
         // Eq. (4), semi-implicit Euler.
         let v_old = self.xr_hat_dot;
         let v_new = if self.safe_hover || inp.hold_translation || !x_r_ok || !v_ob_ok {
-            // Brake at a_max to an exact stop.
+            // Brake to an exact stop: at safe_hover_brake in safe hover,
+            // else at a_max.
+            let brake = if self.safe_hover {
+                p.safe_hover_brake_mps2
+            } else {
+                p.a_max_mps2
+            };
             let speed = v_old.norm();
-            if speed <= p.a_max_mps2 * dt {
+            if speed <= brake * dt {
                 Vector3::zeros()
             } else {
-                v_old * (1.0 - p.a_max_mps2 * dt / speed)
+                v_old * (1.0 - brake * dt / speed)
             }
         } else {
             let e = self.xr_hat - v3(inp.x_r);

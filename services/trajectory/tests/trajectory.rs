@@ -123,7 +123,8 @@ fn safe_hover_brakes_x_d_to_a_stop_and_avoidance_still_acts() {
     );
 
     // The vehicle tracks x_d (7 cm behind): entry keeps x_d continuous and
-    // brakes it to a stop at a_max, |v|²/(2 a_max) further on.
+    // brakes it to a stop at b = safe_hover_brake, |v|²/(2 b) further on
+    // (named a_max below).
     let x_vehicle = [before.x_d[0] - 0.07, 0.03, -0.98];
     let mut inp = TrajInput {
         x_r: [20.0, 0.0, -1.0],
@@ -131,7 +132,8 @@ fn safe_hover_brakes_x_d_to_a_stop_and_avoidance_still_acts() {
         x_vehicle,
         ..Default::default()
     };
-    let a_max = TrajParams::default().a_max_mps2;
+    let a_max = TrajParams::default().safe_hover_brake_mps2;
+    assert!(a_max > TrajParams::default().a_max_mps2);
     let v0 = norm(before.v_d);
     let o = g.step(&inp, DT);
     assert!(o.safe_hover);
@@ -156,7 +158,7 @@ fn safe_hover_brakes_x_d_to_a_stop_and_avoidance_still_acts() {
     let stop_s = steps as f64 * DT;
     assert!(
         (stop_s - v0 / a_max).abs() <= 2.0 * DT,
-        "stopped after {stop_s} s, braking at a_max takes {} s",
+        "stopped after {stop_s} s, braking at safe_hover_brake takes {} s",
         v0 / a_max
     );
     let run = norm(sub(o.x_d, x_vehicle));
@@ -462,15 +464,21 @@ fn yaw_is_rate_limited_the_short_way() {
 }
 
 fn arb_params() -> impl Strategy<Value = TrajParams> {
-    (0.2..10.0f64, 0.2..20.0f64, 0.1..100.0f64, 1.0..200.0f64).prop_map(|(v, a, kp, kob)| {
-        TrajParams {
+    (
+        0.2..10.0f64,
+        0.2..20.0f64,
+        0.1..100.0f64,
+        1.0..200.0f64,
+        0.2..20.0f64,
+    )
+        .prop_map(|(v, a, kp, kob, brake)| TrajParams {
             v_max_mps: v,
             a_max_mps2: a,
             k_p_per_s2: kp,
             k_ob_per_s: kob,
             yaw_rate_max_radps: 0.8,
-        }
-    })
+            safe_hover_brake_mps2: brake,
+        })
 }
 
 #[derive(Debug, Clone)]
@@ -505,9 +513,9 @@ fn arb_seg() -> impl Strategy<Value = Seg> {
 proptest! {
     #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
 
-    /// Eq. (4): |ẋ̂_r| ≤ v_max and |ẍ̂_r| ≤ a_max at every step, for any
-    /// parameter set, reference jumps, mode changes and step sizes; outputs
-    /// stay finite.
+    /// Eq. (4): |ẋ̂_r| ≤ v_max and |ẍ̂_r| ≤ a_max at every step (in safe
+    /// hover ≤ safe_hover_brake), for any parameter set, reference jumps,
+    /// mode changes and step sizes; outputs stay finite.
     #[test]
     fn saturations_hold(p in arb_params(), segs in prop::collection::vec(arb_seg(), 1..12)) {
         let mut g = TrajectoryGenerator::new(p, [0.0, 0.0, -1.0], 0.0);
@@ -526,13 +534,17 @@ proptest! {
                 prop_assert!(all_finite(&o));
                 prop_assert!(norm(o.xr_hat_dot) <= p.v_max_mps * (1.0 + 1e-12),
                     "|v| = {} > {}", norm(o.xr_hat_dot), p.v_max_mps);
-                prop_assert!(norm(o.xr_hat_ddot) <= p.a_max_mps2 * (1.0 + 1e-9),
-                    "|a| = {} > {}", norm(o.xr_hat_ddot), p.a_max_mps2);
+                let a_lim = if s.safe { p.safe_hover_brake_mps2 } else { p.a_max_mps2 };
+                prop_assert!(norm(o.xr_hat_ddot) <= a_lim * (1.0 + 1e-9),
+                    "|a| = {} > {}", norm(o.xr_hat_ddot), a_lim);
+                // The realised change of ẋ̂_r is what is reported (an entry
+                // that starts at rest resets ẋ̂_r first).
+                let dt = s.dt_s.min(trajectory::MAX_DT_S);
+                let a = norm(sub(o.xr_hat_dot, prev)) / dt;
                 if !s.safe {
-                    // The realised change of ẋ̂_r is what is reported.
-                    let dt = s.dt_s.min(trajectory::MAX_DT_S);
-                    let a = norm(sub(o.xr_hat_dot, prev)) / dt;
                     prop_assert!(a <= p.a_max_mps2 * (1.0 + 1e-9) + 1e-9);
+                } else {
+                    prop_assert!((a - norm(o.xr_hat_ddot)).abs() <= 1e-6 * (1.0 + a) || norm(o.xr_hat_dot) == 0.0);
                 }
                 prev = o.xr_hat_dot;
             }
