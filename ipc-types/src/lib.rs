@@ -367,6 +367,8 @@ pub struct LinkState {
     /// Messages received from the peer (count).
     pub rx_msgs: u64,
     /// Messages the peer sent that never arrived, from sequence gaps (count).
+    /// One arriving late, within 64 of its stream's newest (a reorder across
+    /// lanes), is taken back out of it.
     pub lost_msgs: u64,
     /// Loss over the last second, lost / (lost + received) \[1\].
     pub loss_ratio: f64,

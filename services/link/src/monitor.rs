@@ -158,10 +158,18 @@ impl ClockSync {
     }
 }
 
+/// Sequence numbers behind the newest one whose late arrival is recognised
+/// (a reorder across the ground's lanes, a QUIC retransmission): the width
+/// of [`StreamSeq::seen`].
+pub const REORDER_WINDOW: u64 = 64;
+
 #[derive(Debug, Clone, Copy, Default)]
 struct StreamSeq {
     session: u64,
     last_seq: u64,
+    /// Bit `d` set: `last_seq − d` arrived, or was never counted as lost
+    /// (a gap beyond `MAX_SEQ_GAP`); bit 0 is `last_seq` itself.
+    seen: u64,
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -282,26 +290,50 @@ impl LinkMonitor {
     /// `rx_ns`: count, sequence gaps of its stream (loss) and, for the
     /// current peer session, jitter. Call it for every such message, before
     /// the guards judge it.
+    ///
+    /// A gap counts its messages as lost; one of them arriving later, within
+    /// [`REORDER_WINDOW`] of the newest, takes its loss back (it did
+    /// arrive: reordered, e.g. across the ground's lanes), from the total
+    /// and from the current second's ratio. A duplicate changes nothing.
+    /// The guards still refuse the late message as out of order.
     pub fn on_rx(&mut self, h: &Header, rx_ns: u64) {
         self.rx_msgs += 1;
         let mut lost = 0;
+        let mut found = 0;
         let st = &mut self.streams[h.kind.index()];
         if st.session != h.session {
             *st = StreamSeq {
                 session: h.session,
                 last_seq: h.seq,
+                seen: 1,
             };
         } else if h.seq > st.last_seq {
             let gap = h.seq - st.last_seq - 1;
+            let shift = gap + 1;
+            let shifted = if shift >= REORDER_WINDOW {
+                0
+            } else {
+                st.seen << shift
+            };
             if gap <= MAX_SEQ_GAP {
                 lost = gap;
+                st.seen = shifted | 1;
+            } else {
+                // a reset, not loss: nothing in the gap may be taken back
+                st.seen = u64::MAX;
             }
             st.last_seq = h.seq;
+        } else {
+            let d = st.last_seq - h.seq;
+            if d < REORDER_WINDOW && st.seen & (1 << d) == 0 {
+                st.seen |= 1 << d;
+                found = 1;
+            }
         }
-        self.lost_msgs += lost;
+        self.lost_msgs = (self.lost_msgs + lost).saturating_sub(found);
         let b = self.bucket(rx_ns);
         b.rx += 1;
-        b.lost += lost;
+        b.lost = (b.lost + lost).saturating_sub(found);
         if h.session == self.sync.peer_session() {
             let transit = rx_ns as i128 - h.send_ns as i128;
             if let Some((s, prev)) = self.last_transit {
@@ -717,12 +749,32 @@ mod tests {
         }
         m.on_rx(&hdr(Kind::Heartbeat, 9, 1, t), t + 3 * MS);
         m.on_rx(&hdr(Kind::Heartbeat, 9, 2, t), t + 20 * MS);
-        // a reordered (late) message is neither loss nor a gap
+        // a reordered (late) message is not a gap, and takes its loss back
         m.on_rx(&hdr(Kind::Setpoint, 9, 7, t), t + 21 * MS);
         let (rx, lost, ..) = m.counters();
-        assert_eq!((rx, lost), (11, 2));
+        assert_eq!((rx, lost), (11, 1));
         let r = m.loss_ratio(t + 30 * MS);
-        assert!((r - 2.0 / 13.0).abs() < 1e-12, "{r}");
+        assert!((r - 1.0 / 12.0).abs() < 1e-12, "{r}");
+        // a duplicate of it, or of one never lost, changes nothing
+        m.on_rx(&hdr(Kind::Setpoint, 9, 7, t), t + 22 * MS);
+        m.on_rx(&hdr(Kind::Setpoint, 9, 9, t), t + 22 * MS);
+        assert_eq!(m.counters().1, 1);
+        // beyond the reorder window a late message is not recognised
+        m.on_rx(
+            &hdr(Kind::Setpoint, 9, 10 + REORDER_WINDOW + 2, t),
+            t + 23 * MS,
+        );
+        assert_eq!(m.counters().1, 1 + REORDER_WINDOW + 1);
+        m.on_rx(&hdr(Kind::Setpoint, 9, 3, t), t + 24 * MS);
+        assert_eq!(m.counters().1, 1 + REORDER_WINDOW + 1);
+        // the oldest one within it is
+        let newest = 10 + REORDER_WINDOW + 2;
+        m.on_rx(
+            &hdr(Kind::Setpoint, 9, newest - (REORDER_WINDOW - 1), t),
+            t + 25 * MS,
+        );
+        assert_eq!(m.counters().1, REORDER_WINDOW + 1);
+        let lost_before = m.counters().1;
         // a new session restarts the numbering without loss
         m.on_rx(&hdr(Kind::Setpoint, 10, 500, t), t + 40 * MS);
         // a huge jump is a reset, not loss
@@ -730,7 +782,13 @@ mod tests {
             &hdr(Kind::Setpoint, 10, 500 + MAX_SEQ_GAP + 2, t),
             t + 41 * MS,
         );
-        assert_eq!(m.counters().1, 2);
+        assert_eq!(m.counters().1, lost_before);
+        // and nothing in that gap can be taken back later
+        m.on_rx(
+            &hdr(Kind::Setpoint, 10, 500 + MAX_SEQ_GAP + 1, t),
+            t + 42 * MS,
+        );
+        assert_eq!(m.counters().1, lost_before);
         // the ratio forgets after a second
         assert_eq!(
             m.loss_ratio(t + 41 * MS + STATS_WINDOW_NS + LOSS_BUCKET_NS),
