@@ -87,6 +87,14 @@ impl Drop for EchoServer {
     }
 }
 
+/// A fresh scratch directory for one test's proxy, and its report path.
+fn scratch(tag: &str) -> (std::path::PathBuf, std::path::PathBuf) {
+    let dir = std::env::temp_dir().join(format!("haptop-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let report = dir.join("netem.json");
+    (dir, report)
+}
+
 /// `haptop netem` from a free loopback port to `forward` with the given
 /// impairment flags, writing its report to `report`; returns the proxy and
 /// its port.
@@ -128,9 +136,7 @@ fn stop_and_report(proxy: &mut std::process::Child, report: &std::path::Path) ->
 #[test]
 fn netem_loses_delays_and_partitions_as_asked() {
     let echo = EchoServer::start();
-    let dir = std::env::temp_dir().join(format!("haptop-netem-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let report = dir.join("netem.json");
+    let (dir, report) = scratch("netem");
     let (mut proxy, port) = start_proxy(
         echo.addr,
         &[
@@ -222,9 +228,7 @@ fn netem_loses_delays_and_partitions_as_asked() {
 #[test]
 fn netem_gives_an_idle_clients_slot_to_a_new_address() {
     let echo = EchoServer::start();
-    let dir = std::env::temp_dir().join(format!("haptop-netem-slots-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let report = dir.join("netem.json");
+    let (dir, report) = scratch("netem-slots");
     let (mut proxy, port) = start_proxy(echo.addr, &[], &report);
     let _reap = ReapOnDrop(proxy.id() as i32);
     std::thread::sleep(Duration::from_millis(300));

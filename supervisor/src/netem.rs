@@ -279,6 +279,14 @@ const MAX_CLIENTS: usize = 16;
 /// session, so slots of dead ports would otherwise run out after a few
 /// partitions. Far above any delay the proxy holds a datagram for.
 const CLIENT_IDLE_NS: u64 = 1_000_000_000;
+/// One client address and the upstream socket that stands for it.
+struct Client {
+    addr: SocketAddr,
+    sock: UdpSocket,
+    /// When it last carried a datagram, either way \[ns\].
+    heard_ns: u64,
+}
+
 /// Datagrams waiting out their delay, at most.
 const MAX_QUEUED: usize = 65_536;
 
@@ -345,9 +353,7 @@ pub fn run(a: &NetemArgs) -> Result<()> {
         LossChain::new(a.impair.loss, a.impair.burst_len),
     ];
     let mut stats = [DirStats::default(); 2];
-    let mut clients: Vec<(SocketAddr, UdpSocket)> = Vec::new();
-    // when each client slot last carried a datagram, either way [ns]
-    let mut last_heard: Vec<u64> = Vec::new();
+    let mut clients: Vec<Client> = Vec::new();
     // a slot is given away only once nothing of its client can be queued
     let idle_ns =
         CLIENT_IDLE_NS.max((2.0 * (a.impair.delay_ms + a.impair.jitter_ms.abs()) * 1e6) as u64);
@@ -406,9 +412,9 @@ pub fn run(a: &NetemArgs) -> Result<()> {
         while queue.peek().is_some_and(|p| p.0.due_ns <= now) {
             let Some(Reverse(p)) = queue.pop() else { break };
             let sent = if p.up {
-                clients[p.client].1.send(&p.data)
+                clients[p.client].sock.send(&p.data)
             } else {
-                listen.send_to(&p.data, clients[p.client].0)
+                listen.send_to(&p.data, clients[p.client].addr)
             };
             if sent.is_ok() {
                 stats[usize::from(!p.up)].forwarded += 1;
@@ -416,7 +422,7 @@ pub fn run(a: &NetemArgs) -> Result<()> {
         }
         // Wait for input or the next due datagram.
         let mut fds: Vec<libc::pollfd> = std::iter::once(listen.as_raw_fd())
-            .chain(clients.iter().map(|c| c.1.as_raw_fd()))
+            .chain(clients.iter().map(|c| c.sock.as_raw_fd()))
             .map(|fd| libc::pollfd {
                 fd,
                 events: libc::POLLIN,
@@ -461,7 +467,7 @@ pub fn run(a: &NetemArgs) -> Result<()> {
                 let (len, client, up) = if k == 0 {
                     match listen.recv_from(&mut buf) {
                         Ok((len, from)) => {
-                            let i = match clients.iter().position(|c| c.0 == from) {
+                            let i = match clients.iter().position(|c| c.addr == from) {
                                 Some(i) => i,
                                 None => {
                                     // a new slot, else the longest-silent
@@ -469,41 +475,48 @@ pub fn run(a: &NetemArgs) -> Result<()> {
                                     let slot = if clients.len() < MAX_CLIENTS {
                                         None
                                     } else {
-                                        match (0..clients.len()).min_by_key(|&i| last_heard[i]) {
+                                        match (0..clients.len())
+                                            .min_by_key(|&i| clients[i].heard_ns)
+                                        {
                                             Some(i)
-                                                if now.saturating_sub(last_heard[i]) >= idle_ns =>
+                                                if now.saturating_sub(clients[i].heard_ns)
+                                                    >= idle_ns =>
                                             {
                                                 Some(i)
                                             }
                                             _ => continue,
                                         }
                                     };
-                                    let s = UdpSocket::bind(bind_any)?;
-                                    s.connect(a.forward)
+                                    let sock = UdpSocket::bind(bind_any)?;
+                                    sock.connect(a.forward)
                                         .with_context(|| format!("connecting {}", a.forward))?;
-                                    s.set_nonblocking(true)?;
+                                    sock.set_nonblocking(true)?;
+                                    let c = Client {
+                                        addr: from,
+                                        sock,
+                                        heard_ns: now,
+                                    };
                                     match slot {
                                         Some(i) => {
-                                            clients[i] = (from, s);
+                                            clients[i] = c;
                                             i
                                         }
                                         None => {
-                                            clients.push((from, s));
-                                            last_heard.push(now);
+                                            clients.push(c);
                                             clients.len() - 1
                                         }
                                     }
                                 }
                             };
-                            last_heard[i] = now;
+                            clients[i].heard_ns = now;
                             (len, i, true)
                         }
                         Err(_) => break,
                     }
                 } else {
-                    match clients[k - 1].1.recv(&mut buf) {
+                    match clients[k - 1].sock.recv(&mut buf) {
                         Ok(len) => {
-                            last_heard[k - 1] = now;
+                            clients[k - 1].heard_ns = now;
                             (len, k - 1, false)
                         }
                         Err(_) => break,

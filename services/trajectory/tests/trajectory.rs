@@ -123,8 +123,7 @@ fn safe_hover_brakes_x_d_to_a_stop_and_avoidance_still_acts() {
     );
 
     // The vehicle tracks x_d (7 cm behind): entry keeps x_d continuous and
-    // brakes it to a stop at b = safe_hover_brake, |v|²/(2 b) further on
-    // (named a_max below).
+    // brakes it to a stop at b = safe_hover_brake, |v|²/(2 b) further on.
     let x_vehicle = [before.x_d[0] - 0.07, 0.03, -0.98];
     let mut inp = TrajInput {
         x_r: [20.0, 0.0, -1.0],
@@ -132,8 +131,8 @@ fn safe_hover_brakes_x_d_to_a_stop_and_avoidance_still_acts() {
         x_vehicle,
         ..Default::default()
     };
-    let a_max = TrajParams::default().safe_hover_brake_mps2;
-    assert!(a_max > TrajParams::default().a_max_mps2);
+    let brake = TrajParams::default().safe_hover_brake_mps2;
+    assert!(brake > TrajParams::default().a_max_mps2);
     let v0 = norm(before.v_d);
     let o = g.step(&inp, DT);
     assert!(o.safe_hover);
@@ -143,7 +142,7 @@ fn safe_hover_brakes_x_d_to_a_stop_and_avoidance_still_acts() {
         "x_d not at the vehicle on entry: {:?} vs {x_vehicle:?}",
         o.x_d
     );
-    assert!(norm(o.xr_hat_ddot) <= a_max + 1e-9);
+    assert!(norm(o.xr_hat_ddot) <= brake + 1e-9);
     // Operator input changes wildly: ignored.
     let mut o = o;
     let mut steps = 1;
@@ -151,18 +150,18 @@ fn safe_hover_brakes_x_d_to_a_stop_and_avoidance_still_acts() {
         inp.x_r = [-50.0 + steps as f64, 30.0, 5.0];
         inp.x_vehicle = [9.0, 9.0, 9.0]; // only used on entry
         o = g.step(&inp, DT);
-        assert!(norm(o.xr_hat_ddot) <= a_max + 1e-9, "{:?}", o.xr_hat_ddot);
+        assert!(norm(o.xr_hat_ddot) <= brake + 1e-9, "{:?}", o.xr_hat_ddot);
         steps += 1;
         assert!(steps < 1000, "never stopped");
     }
     let stop_s = steps as f64 * DT;
     assert!(
-        (stop_s - v0 / a_max).abs() <= 2.0 * DT,
+        (stop_s - v0 / brake).abs() <= 2.0 * DT,
         "stopped after {stop_s} s, braking at safe_hover_brake takes {} s",
-        v0 / a_max
+        v0 / brake
     );
     let run = norm(sub(o.x_d, x_vehicle));
-    let ideal = v0 * v0 / (2.0 * a_max);
+    let ideal = v0 * v0 / (2.0 * brake);
     assert!(
         (run - ideal).abs() < v0 * 2.0 * DT,
         "braking distance {run} m, ideal {ideal} m"
