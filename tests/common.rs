@@ -275,9 +275,25 @@ pub fn signal(pid: u32, sig: i32) {
 pub struct Run {
     pub events: Vec<serde_json::Value>,
     pub summary: serde_json::Value,
-    /// (t_ns, x, x_d, mode)
-    pub trace: Vec<(u64, [f64; 3], [f64; 3], u8)>,
+    pub trace: Vec<TraceRow>,
     pub stderr: String,
+}
+
+/// One row of `supervisor_trace.csv` (CLOCK_MONOTONIC \[ns\]).
+#[derive(Debug, Clone, Copy)]
+pub struct TraceRow {
+    /// The supervisor's check.
+    pub t: u64,
+    /// The vehicle position and its acquisition time (through TIMESYNC).
+    pub x: [f64; 3],
+    pub x_t: u64,
+    /// The newest trajectory setpoint's x_d; the setpoints' mode and the
+    /// publication time of the first one with it.
+    pub x_d: [f64; 3],
+    pub sp_mode: u8,
+    pub sp_mode_since: u64,
+    /// The mode the supervisor published.
+    pub mode: u8,
 }
 
 pub fn finish(f: &Flight, child: std::process::Child) -> Run {
@@ -300,12 +316,16 @@ pub fn finish_within(f: &Flight, mut child: std::process::Child, limit: Duration
         .map(|l| {
             let v: Vec<&str> = l.split(',').collect();
             let n = |i: usize| v[i].parse::<f64>().unwrap_or(f64::NAN);
-            (
-                v[0].parse().unwrap(),
-                [n(1), n(2), n(3)],
-                [n(4), n(5), n(6)],
-                v[7].parse().unwrap(),
-            )
+            let u = |i: usize| v[i].parse::<u64>().unwrap();
+            TraceRow {
+                t: u(0),
+                x: [n(1), n(2), n(3)],
+                x_d: [n(4), n(5), n(6)],
+                mode: v[7].parse().unwrap(),
+                x_t: u(8),
+                sp_mode: v[9].parse().unwrap(),
+                sp_mode_since: u(10),
+            }
         })
         .collect();
     Run {
@@ -331,20 +351,80 @@ impl Run {
     pub fn max_tracking(&self, a: u64, b: u64) -> f64 {
         self.trace
             .iter()
-            .filter(|r| r.0 >= a && r.0 <= b && r.2[0].is_finite())
-            .map(|r| dist(r.1, r.2))
+            .filter(|r| r.t >= a && r.t <= b && r.x_d[0].is_finite())
+            .map(|r| dist(r.x, r.x_d))
             .fold(0.0, f64::max)
     }
-    /// Max |x(t) − x(a)| in [a, b].
+    /// The vehicle samples in the trace, once each, in acquisition order.
+    fn vehicle_samples(&self) -> Vec<(u64, [f64; 3])> {
+        let mut v: Vec<(u64, [f64; 3])> = self.trace.iter().map(|r| (r.x_t, r.x)).collect();
+        v.sort_by_key(|s| s.0);
+        v.dedup_by_key(|s| s.0);
+        v
+    }
+    /// Where the vehicle was at `t` \[ns\]: interpolated between the two
+    /// vehicle samples acquired around it (by their own acquisition time,
+    /// not by when the supervisor saw them, which is a few ms later).
+    pub fn position_at(&self, t: u64) -> Option<[f64; 3]> {
+        let v = self.vehicle_samples();
+        let i = v.iter().position(|s| s.0 >= t)?;
+        if i == 0 || v[i].0 == t {
+            return Some(v[i].1);
+        }
+        let (t0, x0) = v[i - 1];
+        let (t1, x1) = v[i];
+        let f = (t - t0) as f64 / (t1 - t0) as f64;
+        Some([0, 1, 2].map(|k| x0[k] + f * (x1[k] - x0[k])))
+    }
+    /// Max |x(t) − x(a)| over the vehicle samples acquired in [a, b], with
+    /// x(a) from [`Run::position_at`]: how far the vehicle went from where
+    /// it was at `a`.
     pub fn max_displacement(&self, a: u64, b: u64) -> f64 {
-        let Some(x0) = self.trace.iter().find(|r| r.0 >= a).map(|r| r.1) else {
+        let Some(x0) = self.position_at(a) else {
+            return f64::NAN;
+        };
+        self.vehicle_samples()
+            .iter()
+            .filter(|s| s.0 >= a && s.0 <= b)
+            .map(|s| dist(s.1, x0))
+            .fold(0.0, f64::max)
+    }
+    /// The same with x(a) taken as the supervisor's newest sample at its
+    /// check at `a` (older by the telemetry's age), as up to session 7.
+    pub fn max_displacement_from_check(&self, a: u64, b: u64) -> f64 {
+        let Some(x0) = self.trace.iter().find(|r| r.t >= a).map(|r| r.x) else {
             return f64::NAN;
         };
         self.trace
             .iter()
-            .filter(|r| r.0 >= a && r.0 <= b)
-            .map(|r| dist(r.1, x0))
+            .filter(|r| r.t >= a && r.t <= b)
+            .map(|r| dist(r.x, x0))
             .fold(0.0, f64::max)
+    }
+    /// How long after `t` \[ns\] the trajectory generator published its
+    /// first safe-hover setpoint \[ms\] (None: none in the trace).
+    pub fn setpoint_safe_hover_after_ms(&self, t: u64) -> Option<f64> {
+        self.trace
+            .iter()
+            .find(|r| r.sp_mode_since >= t && r.sp_mode == ipc_types::Mode::SafeHover as u8)
+            .map(|r| (r.sp_mode_since - t) as f64 * 1e-6)
+    }
+    /// The safe-hover hold of issue 5 from the mode event `hover` to
+    /// `resume_t`, printed under `label` with how it came about: max
+    /// displacement from where the vehicle was at the event, the same from
+    /// the supervisor's (older) sample at that check, and how long after
+    /// the supervisor published the mode the trajectory generator's first
+    /// safe-hover setpoint was out. Returns the first.
+    pub fn hold(&self, label: &str, hover: &serde_json::Value, resume_t: u64) -> f64 {
+        let hover_t = hover["t_ns"].as_u64().unwrap();
+        let published = hover["published_ns"].as_u64().unwrap();
+        let hold = self.max_displacement(hover_t, resume_t);
+        eprintln!(
+            "{label}: hold {hold:.4} m from the position at safe-hover entry ({:.4} m from the sample the supervisor had then); safe-hover setpoint {:.1} ms after the mode was published",
+            self.max_displacement_from_check(hover_t, resume_t),
+            self.setpoint_safe_hover_after_ms(published).unwrap_or(f64::NAN),
+        );
+        hold
     }
     /// Largest step of x_d between consecutive trace rows from 20 ms
     /// before to 200 ms after `resume_t` (a resume from safe hover must not
@@ -352,9 +432,9 @@ impl Run {
     pub fn max_setpoint_step_around(&self, resume_t: u64) -> f64 {
         self.trace
             .windows(2)
-            .filter(|w| w[1].0 >= resume_t.saturating_sub(20 * MS) && w[1].0 <= resume_t + 200 * MS)
-            .filter(|w| w[0].2[0].is_finite())
-            .map(|w| dist(w[0].2, w[1].2))
+            .filter(|w| w[1].t >= resume_t.saturating_sub(20 * MS) && w[1].t <= resume_t + 200 * MS)
+            .filter(|w| w[0].x_d[0].is_finite())
+            .map(|w| dist(w[0].x_d, w[1].x_d))
             .fold(0.0, f64::max)
     }
     pub fn collision(&self) -> bool {

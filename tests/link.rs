@@ -124,16 +124,14 @@ fn partition_means_safe_hover_within_100ms_then_resume_after_recentring() {
         .mode_event("normal", hover_t)
         .unwrap_or_else(|| panic!("control never resumed:\n{}", r.stderr));
     let resume_t = resume["t_ns"].as_u64().unwrap();
-    let hold = r.max_displacement(hover_t, resume_t);
+    let hold = r.hold("partition", hover, resume_t);
     eprintln!(
-        "partition: hold {:.3} m; safe hover {:.2} s",
-        hold,
+        "partition: safe hover {:.2} s",
         (resume_t - hover_t) as f64 * 1e-9
     );
-    // Issue 5 asks 10 cm; measured 9.3-9.4 cm, but a uav-link kill once
-    // gave 10.2 cm: the stop from 0.6 m/s is at the autopilot's limit (see
-    // services/sim/tests/safe_hover.rs). Bound at 11 cm so a regression shows.
-    assert!(hold < 0.11, "{hold}");
+    // Issue 5: within 10 cm. Measured 9.0-9.2 cm (the stop from ~0.6 m/s at
+    // the autopilot's attitude limit: services/sim/tests/safe_hover.rs).
+    assert!(hold < 0.10, "{hold}");
     let jump = r.max_setpoint_step_around(resume_t);
     eprintln!("partition: max x_d step around the resume {jump:.4} m");
     assert!(jump < 0.01, "{jump}");
@@ -237,7 +235,7 @@ fn killed_link_ends_are_back_within_300ms_and_the_vehicle_holds() {
             .mode_event("normal", hover_t)
             .unwrap_or_else(|| panic!("{name}: control never resumed:\n{}", r.stderr));
         let resume_t = resume["t_ns"].as_u64().unwrap();
-        let hold = r.max_displacement(hover_t, resume_t);
+        let hold = r.hold(name, hover, resume_t);
         let jump = r.max_setpoint_step_around(resume_t);
         let resume_ms = resume_t.saturating_sub(kill) as f64 * 1e-6;
         eprintln!(
@@ -250,10 +248,11 @@ fn killed_link_ends_are_back_within_300ms_and_the_vehicle_holds() {
             hover_ms < 100.0,
             "{name}: safe hover {hover_ms} ms after the last setpoint"
         );
-        // Issue 5 asks 10 cm of where it was; measured 9.4-9.5 cm mid-approach,
-        // once 10.2 cm (safe hover 11 ms after the last setpoint). Bound at
-        // 11 cm so a regression shows.
-        assert!(hold < 0.11, "{name}: hold {hold} m");
+        // Issue 5: within 10 cm of where it was. Mid-approach (~0.6 m/s)
+        // measured 9.2-9.75 cm: the autopilot's attitude response bounds the
+        // stop (services/sim/tests/safe_hover.rs), the event path from the
+        // supervisor's mode to the braking target adds ~1 ms (0.6 mm).
+        assert!(hold < 0.10, "{name}: hold {hold} m");
         assert!(jump < 0.01, "{name}: x_d step {jump} m at the resume");
         if t > 8.0 {
             // At rest: the resume is the stream crossing again.

@@ -65,20 +65,18 @@ fn link_loss_means_safe_hover_then_resume_after_recentring() {
     // The hold: x_d is re-based where the vehicle was and braked to a stop;
     // the vehicle, flying at ~0.6 m/s when the link died, stops past it
     // (overshoot), comes back and settles.
-    let hold = r.max_displacement(hover_t, resume_t);
+    let hold = r.hold("link loss", hover, resume_t);
     let settled = r.max_tracking(hover_t + 2_500 * MS, resume_t);
     eprintln!(
-        "link loss: max displacement from the position at safe-hover entry {:.3} m; |x - x_d| after 2.5 s {:.4} m; safe hover {:.2} s",
-        hold,
+        "link loss: |x - x_d| after 2.5 s {:.4} m; safe hover {:.2} s",
         settled,
         (resume_t - hover_t) as f64 * 1e-9
     );
-    // Issue 5 asks 10 cm. Measured 9.3-9.4 cm entering at ~0.6 m/s: x_d
+    // Issue 5: within 10 cm. Measured 8.9-9.2 cm entering at ~0.6 m/s: x_d
     // braked at safe_hover_brake_mps2 plus the autopilot's attitude lag
     // (services/sim/tests/safe_hover.rs: 9.55 cm at the worst phase in
-    // process); the link-kill flight once gave 10.2 cm. Bound at 11 cm so a
-    // regression shows, and require the settled hold.
-    assert!(hold < 0.11, "{hold}");
+    // process). Also require the settled hold.
+    assert!(hold < 0.10, "{hold}");
     assert!(settled < 0.02, "{settled}");
     // no setpoint jump when control resumes: x_d continuous across it
     let jump = r.max_setpoint_step_around(resume_t);
@@ -322,7 +320,7 @@ fn crash_loop_trips_the_intensity_limit_and_safe_hover_holds() {
         .mode_event("safe-hover", kill_ns)
         .unwrap_or_else(|| panic!("no safe hover:\n{}", r.stderr));
     let hover_t = hover["t_ns"].as_u64().unwrap();
-    let end_t = r.trace.last().map(|t| t.0).unwrap_or(hover_t);
+    let end_t = r.trace.last().map(|t| t.t).unwrap_or(hover_t);
     let disp = r.max_displacement(hover_t, end_t);
     eprintln!(
         "crash loop: {} restarts (limit {max}), intensity exceeded {:.0} ms after the kill, safe hover {:.1} ms after it, alarm {}, max displacement in safe hover {:.3} m",

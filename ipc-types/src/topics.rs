@@ -290,5 +290,30 @@ pub const LASER_SCAN_READY: EventTopic = EventTopic {
     max_listeners: 4,
 };
 
+/// The supervisor notifies it right after it published a `SupervisorState`
+/// whose mode changed; the trajectory generator's loop wakes on it and
+/// enters (or leaves) safe hover at once instead of at its next 5 ms
+/// deadline. At 0.6 m/s each millisecond of that path is 0.6 mm more of
+/// the safe-hover stop (issue 5: the hold within 10 cm).
+pub const SUPERVISOR_MODE_CHANGED: EventTopic = EventTopic {
+    name: "haptop/supervisor/mode_changed",
+    max_notifiers: 2,
+    max_listeners: 4,
+};
+
+/// The trajectory generator notifies it right after it published a
+/// `TrajectorySetpoint` whose mode differs from the one before (safe-hover
+/// entry or exit, whoever asked for it); the controller's loop wakes on it
+/// and sends the braking SET_ATTITUDE_TARGET at once.
+pub const TRAJECTORY_MODE_CHANGED: EventTopic = EventTopic {
+    name: "haptop/trajectory/mode_changed",
+    max_notifiers: 2,
+    max_listeners: 4,
+};
+
 /// Every event service, for resource cleanup.
-pub const ALL_EVENTS: &[EventTopic] = &[LASER_SCAN_READY];
+pub const ALL_EVENTS: &[EventTopic] = &[
+    LASER_SCAN_READY,
+    SUPERVISOR_MODE_CHANGED,
+    TRAJECTORY_MODE_CHANGED,
+];

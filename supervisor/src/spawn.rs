@@ -6,10 +6,12 @@
 //! Every 2 ms it runs the failsafe ([`failsafe`]) on what it observes — its
 //! children's exits (reaped), each process's newest output, the joystick,
 //! laser and vehicle streams — publishes the mode (`SupervisorState`, 50 Hz
-//! and at once on every change), and carries out the actions: SIGKILL a hung
+//! and at once on every change, then notifies `SUPERVISOR_MODE_CHANGED` so
+//! that the trajectory generator obeys at once), and carries out the actions: SIGKILL a hung
 //! process, clean up dead iceoryx2 nodes and restart. Every event goes to
 //! stderr (one line) and to `out/events.json` with its CLOCK_MONOTONIC time;
-//! `out/supervisor_trace.csv` holds the vehicle position at each check. The
+//! `out/supervisor_trace.csv` holds the vehicle position (with its
+//! acquisition time) and the setpoint (with its mode) at each check. The
 //! status/restart socket is described in `control.rs`.
 
 // Declared here (main.rs is the lead's): the pure failsafe logic.
@@ -384,6 +386,11 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
     let gnode = haptop_runtime::open_node("supervisor", &a.ground_domain).map_err(e)?;
     let split = a.ground_domain != a.vehicle_domain;
     let mut state_pub = Pub::<SupervisorState>::new(&vnode).map_err(e)?;
+    // Wakes the trajectory generator on a mode change (safe hover at once,
+    // not at its next deadline); without it the mode still arrives there
+    // within one 5 ms period.
+    let mut mode_changed =
+        haptop_runtime::WakeNotifier::or_warn(&vnode, &SUPERVISOR_MODE_CHANGED, "haptop");
     let mut vhealth = Sub::<ServiceHealth>::new(&vnode).map_err(e)?;
     let mut ghealth = if split {
         Some(Sub::<ServiceHealth>::new(&gnode).map_err(e)?)
@@ -653,6 +660,8 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
     let mut last_output: [Option<u64>; failsafe::N] = [None; failsafe::N];
     let mut last_vehicle: Option<VehicleState> = None;
     let mut last_x_d = [f64::NAN; 3];
+    // the mode of the setpoints, and the t_ns of the first one with it
+    let mut sp_mode = (Mode::Startup as u8, 0u64);
     let mut world_code: Option<i32> = None;
     let mut interrupted = false;
     let period = Duration::from_nanos(ipc_types::contract::limits::CHECK_PERIOD_NS);
@@ -746,6 +755,9 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
                     if t.is_none_or(|o| sp.t_ns >= o) {
                         t = Some(sp.t_ns);
                         last_x_d = sp.x_d_m;
+                    }
+                    if sp.mode != sp_mode.0 {
+                        sp_mode = (sp.mode, sp.t_ns);
                     }
                 });
                 t
@@ -926,7 +938,8 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
         }
         events.clear();
         let v = fs.step(&obs, &mut events);
-        let changed = state.mode != v.mode as u8 || state.alarm != v.alarm as u8;
+        let new_mode = state.mode != v.mode as u8;
+        let changed = new_mode || state.alarm != v.alarm as u8;
         state.mode = v.mode as u8;
         state.alarm = v.alarm as u8;
         state.faults = v.faults;
@@ -935,6 +948,11 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
         // 50 Hz, and at once on every change.
         if changed || tick.is_multiple_of(10) {
             let _ = state_pub.publish(&mut state);
+        }
+        if new_mode {
+            if let Some(n) = mode_changed.as_mut() {
+                n.notify();
+            }
         }
         for ev in &events {
             let mut r = record(ev, t0);
@@ -1004,7 +1022,15 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
         }
         if let Some(vs) = last_vehicle {
             if trace.len() < trace.capacity() {
-                trace.push((now_t, vs.x_m, last_x_d, state.mode));
+                trace.push(TraceRow {
+                    t_ns: now_t,
+                    x_t_ns: vs.t_ns,
+                    x_m: vs.x_m,
+                    x_d_m: last_x_d,
+                    sp_mode: sp_mode.0,
+                    sp_mode_since_ns: sp_mode.1,
+                    mode: state.mode,
+                });
             }
         }
         if tick.is_multiple_of(50) {
@@ -1198,21 +1224,47 @@ pub(crate) fn write_events(
     Ok(())
 }
 
-/// One row of `supervisor_trace.csv`: t_ns, x, x_d, mode.
-type TraceRow = (u64, [f64; 3], [f64; 3], u8);
+/// One row of `supervisor_trace.csv`: what the supervisor saw at one check
+/// (CLOCK_MONOTONIC \[ns\] throughout, for fault timing).
+struct TraceRow {
+    /// The check.
+    t_ns: u64,
+    /// Acquisition time of the vehicle state (its MAVLink `time_boot_ms`
+    /// through TIMESYNC): where the vehicle was at `x_t_ns`, not at `t_ns`.
+    x_t_ns: u64,
+    x_m: [f64; 3],
+    x_d_m: [f64; 3],
+    /// The trajectory setpoints' mode (`ipc_types::Mode`) and the
+    /// publication time of the first setpoint with it (a supervisor check
+    /// may see several setpoints at once).
+    sp_mode: u8,
+    sp_mode_since_ns: u64,
+    /// The mode the supervisor published.
+    mode: u8,
+}
 
 /// `supervisor_trace.csv`: the vehicle position and setpoint x_d the
-/// supervisor saw at each check, with the mode it published
-/// (CLOCK_MONOTONIC, for fault timing).
+/// supervisor saw at each check, with their own times and modes.
 fn write_trace(out: &Path, trace: &[TraceRow]) -> Result<()> {
     use std::fmt::Write as _;
-    let mut s = String::with_capacity(trace.len() * 48 + 32);
-    s.push_str("t_ns,x_m,y_m,z_m,x_d_m,y_d_m,z_d_m,mode\n");
-    for (t, x, xd, m) in trace {
+    let mut s = String::with_capacity(trace.len() * 96 + 64);
+    s.push_str("t_ns,x_m,y_m,z_m,x_d_m,y_d_m,z_d_m,mode,x_t_ns,sp_mode,sp_mode_since_ns\n");
+    for r in trace {
+        let (x, xd) = (r.x_m, r.x_d_m);
         let _ = writeln!(
             s,
-            "{t},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{m}",
-            x[0], x[1], x[2], xd[0], xd[1], xd[2]
+            "{},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{},{},{},{}",
+            r.t_ns,
+            x[0],
+            x[1],
+            x[2],
+            xd[0],
+            xd[1],
+            xd[2],
+            r.mode,
+            r.x_t_ns,
+            r.sp_mode,
+            r.sp_mode_since_ns
         );
     }
     std::fs::write(out.join("supervisor_trace.csv"), s)?;

@@ -73,15 +73,7 @@ impl AvoidanceShell {
         let e = |e: haptop_runtime::Error| e.to_string();
         Ok(Self {
             scan: Sub::new(node).map_err(e)?,
-            scan_ready: match WakeListener::new(node, &LASER_SCAN_READY) {
-                Ok(l) => Some(l),
-                Err(err) => {
-                    haptop_runtime::log::warn!(
-                        "avoidance: no scan-ready event ({err}): each scan waits for the next 10 ms deadline"
-                    );
-                    None
-                }
-            },
+            scan_ready: WakeListener::or_warn(node, &LASER_SCAN_READY, "avoidance"),
             vehicle: Sub::new(node).map_err(e)?,
             setpoint: Sub::new(node).map_err(e)?,
             joystick: Sub::new(node).map_err(e)?,

@@ -53,8 +53,11 @@
 
 use controller::{AttitudeTarget, Controller, CtrlInput, CtrlParams};
 use haptop_config_schema::Schema;
-use haptop_runtime::{checks, CycleResult, IpcNode, Pub, ServiceShell, Sub};
-use ipc_types::{fault, AttitudeCommand, TrajectorySetpoint, VehicleState, DEFAULT_VEHICLE_PREFIX};
+use haptop_runtime::{checks, CycleResult, IpcNode, Pub, ServiceShell, Sub, WakeListener};
+use ipc_types::{
+    fault, AttitudeCommand, TrajectorySetpoint, VehicleState, DEFAULT_VEHICLE_PREFIX,
+    TRAJECTORY_MODE_CHANGED,
+};
 use mavlink_link::port::{exchange, PortParams, SerialLink};
 use mavlink_link::{Link, LinkParams};
 use std::path::PathBuf;
@@ -158,6 +161,9 @@ impl Mav {
 /// The controller process's ports and state: the per-cycle body of `main`.
 pub struct ControllerShell {
     setpoint: Sub<TrajectorySetpoint>,
+    /// `ipc_types::TRAJECTORY_MODE_CHANGED`: a setpoint with a new mode (a
+    /// safe-hover entry) runs a cycle at once (`None`: at the next deadline).
+    mode_event: Option<WakeListener>,
     vehicle: Sub<VehicleState>,
     mav: Option<Mav>,
     out: Pub<AttitudeCommand>,
@@ -171,6 +177,7 @@ impl ControllerShell {
     pub fn new(node: &IpcNode, params: CtrlParams) -> Result<Self, String> {
         Ok(Self {
             setpoint: Sub::new(node).map_err(|e| e.to_string())?,
+            mode_event: WakeListener::or_warn(node, &TRAJECTORY_MODE_CHANGED, "controller"),
             vehicle: Sub::new(node).map_err(|e| e.to_string())?,
             out: Pub::new(node).map_err(|e| e.to_string())?,
             ctrl: Controller::new(params, 0.0)?,
@@ -318,6 +325,14 @@ impl ServiceShell for ControllerShell {
         // published after the serial write, so that it carries written_ns
         let _ = self.out.publish(&mut self.cmd);
         CycleResult::faults(faults)
+    }
+
+    fn wake_fd(&self) -> Option<i32> {
+        self.mode_event.as_ref().map(WakeListener::fd)
+    }
+
+    fn drain_wake(&mut self) -> u64 {
+        self.mode_event.as_mut().map_or(0, WakeListener::drain)
     }
 }
 
@@ -646,6 +661,75 @@ mod tests {
         // x_d is 1 m north of x: the thrust tilts north (η_d = γ/|γ| with
         // γ_x = sat(k_p x̃) < 0: the body z axis leans south-down)
         assert!(c.eta_d[0] < -0.1, "{:?}", c.eta_d);
+    }
+
+    /// Issue 5 (the hold within 10 cm): a setpoint with a new mode (the
+    /// safe-hover entry) is acted on at once, between two deadlines, when
+    /// the trajectory generator notifies `TRAJECTORY_MODE_CHANGED`. The
+    /// loop's period here is 2 s, so a command for the new setpoint before
+    /// the deadline can only come from the event cycle.
+    #[test]
+    fn a_setpoint_mode_event_sends_the_new_command_before_the_next_deadline() {
+        let mut r = rig("modeev");
+        assert!(
+            r.shell.wake_fd().is_some(),
+            "joined the setpoint mode event"
+        );
+        let phase_us = (now_ns() / 1_000 + 1_000_000) % 2_000_000;
+        let spec = ipc_types::ServiceSpec {
+            period_us: 2_000_000,
+            phase_us: Some(phase_us),
+            ..ipc_types::SERVICES[ipc_types::svc::CONTROLLER as usize]
+        };
+        let mut lp = haptop_runtime::ServiceLoop::new(
+            &spec,
+            &r._nodes.0,
+            &haptop_runtime::RtSettings::none("controller"),
+        )
+        .expect("loop");
+        let prefix = format!("hctl_{}_modeev_", std::process::id());
+        let (tx, rx) = std::sync::mpsc::channel::<u64>();
+        let x_hover = [0.3, 0.0, -1.0];
+        let producer = std::thread::spawn(move || {
+            let node = open_node("trajectory", &prefix).expect("node");
+            let mut sp = Pub::<TrajectorySetpoint>::new(&node).expect("pub");
+            let mut vs = Pub::<VehicleState>::new(&node).expect("pub");
+            let mut ev =
+                haptop_runtime::WakeNotifier::new(&node, &TRAJECTORY_MODE_CHANGED).expect("ev");
+            std::thread::sleep(std::time::Duration::from_millis(50));
+            vs.publish(&mut vehicle([0.0, 0.0, -1.0], 0)).expect("pub");
+            let mut s = setpoint(x_hover, [0.0; 3], 0);
+            s.mode = ipc_types::Mode::SafeHover as u8;
+            sp.publish(&mut s).expect("pub");
+            let sent = now_ns();
+            assert_eq!(ev.notify(), 1, "one listener: the controller");
+            tx.send(sent).expect("send");
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        });
+        let tick = lp.cycle_woken(&mut r.shell);
+        let sent = rx.recv().expect("sent");
+        producer.join().expect("producer");
+        assert_eq!(lp.stats().event_cycles(), 1);
+        // the first command: computed from the safe-hover setpoint, after the
+        // notification and before the deadline
+        let mut first = None;
+        let n = r.cmd.poll_each(|c| {
+            first.get_or_insert(*c);
+        });
+        assert_eq!(
+            n.expect("poll"),
+            2,
+            "the event cycle's and the periodic one's"
+        );
+        let c = first.expect("a command");
+        let e = expected([0.0, 0.0, -1.0], x_hover, [0.0; 3], [0.1, 0.0, 0.0], 0.3);
+        assert_eq!(c.q_d_wxyz, e.q_d_wxyz);
+        assert!(
+            c.t_ns >= sent && c.t_ns < tick.deadline_ns,
+            "{} {sent} {}",
+            c.t_ns,
+            tick.deadline_ns
+        );
     }
 
     #[test]

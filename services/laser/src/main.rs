@@ -249,13 +249,7 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    let ready = match WakeNotifier::new(&node, &LASER_SCAN_READY) {
-        Ok(w) => Some(w),
-        Err(e) => {
-            warn!("haptop-laser: no scan-ready event ({e}): avoidance sees each scan at its next deadline");
-            None
-        }
-    };
+    let ready = WakeNotifier::or_warn(&node, &LASER_SCAN_READY, "haptop-laser");
     let health_pub = match Pub::<ServiceHealth>::new(&node) {
         Ok(p) => Some(p),
         Err(e) => {

@@ -53,6 +53,21 @@ fn open_event(node: &IpcNode, ev: &EventTopic) -> Result<EventFactory<RtIpc>, Er
     }
 }
 
+/// The port, or `None` with a warning: without the event, each sample is
+/// handled at its consumer's next deadline (slower, never unsafe).
+fn ok_or_warn<T>(r: Result<T, Error>, who: &str, what: &str, ev: &EventTopic) -> Option<T> {
+    match r {
+        Ok(port) => Some(port),
+        Err(err) => {
+            crate::log::warn!(
+                "{who}: cannot {what} {} ({err}): each sample waits for its consumer's next deadline",
+                ev.name
+            );
+            None
+        }
+    }
+}
+
 /// The producer's side of an [`EventTopic`].
 pub struct WakeNotifier {
     // field order = drop order: the port before its service
@@ -84,6 +99,13 @@ impl WakeNotifier {
         })
     }
 
+    /// [`new`](Self::new), or `None` with a warning naming `who` and the
+    /// event: the consumers then see each sample at their next deadline,
+    /// as without the event (a degradation, never a reason not to fly).
+    pub fn or_warn(node: &IpcNode, ev: &EventTopic, who: &str) -> Option<Self> {
+        ok_or_warn(Self::new(node, ev), who, "notify", ev)
+    }
+
     /// Wakes every listener. Returns how many were notified; a failure is
     /// counted ([`failures`](Self::failures)), never fatal: the consumer
     /// then handles the sample at its next deadline, as without the event.
@@ -95,6 +117,20 @@ impl WakeNotifier {
                 self.failures += 1;
                 0
             }
+        }
+    }
+
+    /// Connects the listeners that joined since the last call (or notify),
+    /// without notifying. iceoryx2 allocates when it connects a new
+    /// listener; a producer that notifies rarely and urgently (a mode
+    /// change) calls this every cycle, so that the allocation happens in an
+    /// ordinary cycle right after a consumer (re)started, not in the one
+    /// that has to wake it. Without a change it is one atomic compare.
+    #[inline]
+    pub fn update_connections(&mut self) {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        if self.notifier.update_connections().is_err() {
+            self.failures += 1;
         }
     }
 
@@ -135,6 +171,13 @@ impl WakeListener {
             _service: service,
             fd,
         })
+    }
+
+    /// [`new`](Self::new), or `None` with a warning naming `who` and the
+    /// event: the loop then sees each sample at its next deadline, as
+    /// without the event.
+    pub fn or_warn(node: &IpcNode, ev: &EventTopic, who: &str) -> Option<Self> {
+        ok_or_warn(Self::new(node, ev), who, "listen to", ev)
     }
 
     /// The descriptor that is readable while a notification is pending.

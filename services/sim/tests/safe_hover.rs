@@ -10,8 +10,10 @@
 //! `safe_hover_brake_mps2` = 5 m/s². The stop is bounded by the autopilot's
 //! attitude response, not by the setpoint: braking x_d at 3, 4.8, 5, 5.5,
 //! 6 and 6.6 m/s² gave 10.2, 9.57, 9.55, 9.54, 9.8 and 10.5 cm (see the
-//! parameter's doc). The multi-process flights add the detection and
-//! command path (a few ms at 0.6 m/s, a few mm).
+//! parameter's doc). The multi-process flights add the command path (the
+//! supervisor's mode reaches the trajectory generator and the controller
+//! through iceoryx2 events, about 1 ms) and the telemetry's age: measured
+//! 8.9-9.75 cm there (tests/link.rs, tests/supervisor.rs).
 
 use sim::flight::{Flight, FlightParams};
 use sim::scenario::Scenario;

@@ -9,6 +9,13 @@
 //! for a restart), stamped with the `scan_t_ns` of the avoidance output whose
 //! v_ob it used (docs/latency.md).
 //!
+//! A mode change does not wait for the next deadline: the supervisor
+//! notifies `ipc_types::SUPERVISOR_MODE_CHANGED` after publishing it, and
+//! the loop runs an event cycle at once (its eq. (4) step covers the time
+//! since the last deadline; the next periodic step the rest of the period).
+//! After a setpoint whose mode differs from the previous one, the generator
+//! notifies `TRAJECTORY_MODE_CHANGED`, which wakes the controller in turn.
+//!
 //! Safe hover (x_d frozen at the vehicle's position, zero velocity, v̂_ob still
 //! acting; DESIGN.md failure table) when the supervisor says `SafeHover` or
 //! `Startup`, OR — defence in depth, until the supervisor covers it — when
@@ -31,10 +38,12 @@
 //! generator starts at the vehicle's position, which the controller held
 //! close to the last x_d.
 
-use haptop_runtime::{checks, CycleResult, IpcNode, Pub, ServiceShell, Sub};
+use haptop_runtime::{
+    checks, CycleResult, IpcNode, Pub, ServiceShell, Sub, WakeListener, WakeNotifier,
+};
 use ipc_types::{
     fault, JoystickSetpoint, Mode, ObstacleVelocity, SupervisorState, TrajectorySetpoint,
-    VehicleState, DEFAULT_VEHICLE_PREFIX,
+    VehicleState, DEFAULT_VEHICLE_PREFIX, SUPERVISOR_MODE_CHANGED, TRAJECTORY_MODE_CHANGED,
 };
 use std::process::ExitCode;
 use trajectory::{TrajInput, TrajOutput, TrajParams, TrajectoryGenerator};
@@ -85,6 +94,22 @@ pub struct TrajectoryShell {
     vehicle: Sub<VehicleState>,
     supervisor: Sub<SupervisorState>,
     out: Pub<TrajectorySetpoint>,
+    /// `ipc_types::SUPERVISOR_MODE_CHANGED`: a mode change runs a cycle at
+    /// once (`None`: the mode is seen at the next deadline).
+    mode_event: Option<WakeListener>,
+    /// `ipc_types::TRAJECTORY_MODE_CHANGED`, notified after a setpoint whose
+    /// mode differs from the previous one (`None`: the controller sees it
+    /// at its next deadline).
+    mode_out: Option<WakeNotifier>,
+    /// The next cycle is an event cycle (set by `drain_wake`).
+    woken: bool,
+    /// The due time of the latest periodic cycle \[ns\] (0: none yet).
+    grid_ns: u64,
+    /// Time integrated by event cycles past `grid_ns` \[ns\]; the next
+    /// periodic cycle integrates only the rest of its period.
+    ahead_ns: u64,
+    /// The mode of the last setpoint published.
+    last_mode: u8,
     params: TrajParams,
     gen: Option<TrajectoryGenerator>,
     restored: bool,
@@ -115,6 +140,12 @@ impl TrajectoryShell {
             vehicle: Sub::new(node).map_err(e)?,
             supervisor: Sub::new(node).map_err(e)?,
             out: Pub::new(node).map_err(e)?,
+            mode_event: WakeListener::or_warn(node, &SUPERVISOR_MODE_CHANGED, "trajectory"),
+            mode_out: WakeNotifier::or_warn(node, &TRAJECTORY_MODE_CHANGED, "trajectory"),
+            woken: false,
+            grid_ns: 0,
+            ahead_ns: 0,
+            last_mode: Mode::Normal as u8,
             params,
             gen: None,
             restored: false,
@@ -158,12 +189,43 @@ impl TrajectoryShell {
     pub fn published(&self) -> u64 {
         self.out.sent()
     }
+
+    /// The `dt_s` of this cycle's eq. (4) step, such that the steps add up
+    /// to real time. A periodic cycle integrates one period: the service
+    /// loop runs the deadlines a stall skipped right after it, so fixed
+    /// steps follow real time (as the in-process flight's fixed step
+    /// does). An event cycle (a mode change, between two deadlines)
+    /// integrates the time since the last periodic cycle's due time, and
+    /// the next periodic cycle only the rest of its period. Never below
+    /// 1 µs (eq. (4) needs `dt > 0`).
+    fn step_dt_s(&mut self, now_ns: u64) -> f64 {
+        const MIN_NS: u64 = 1_000;
+        let period_ns = (PERIOD_S * 1e9) as u64;
+        let ns = if std::mem::take(&mut self.woken) && self.grid_ns > 0 {
+            let ahead = now_ns
+                .saturating_sub(self.grid_ns + self.ahead_ns)
+                .min(period_ns.saturating_sub(self.ahead_ns));
+            self.ahead_ns += ahead;
+            ahead
+        } else {
+            let due = now_ns.saturating_sub(haptop_runtime::ipc::cycle_lateness_ns());
+            self.grid_ns = self.grid_ns.max(due);
+            period_ns - std::mem::take(&mut self.ahead_ns).min(period_ns)
+        };
+        ns.max(MIN_NS) as f64 * 1e-9
+    }
 }
 
 impl ServiceShell for TrajectoryShell {
     /// Eq. (4)(5)(6) on the freshest plausible inputs, with the safe-hover
     /// fallbacks of the crate doc. No allocation of its own.
     fn cycle(&mut self, now_ns: u64) -> CycleResult {
+        let dt_s = self.step_dt_s(now_ns);
+        if let Some(n) = self.mode_out.as_mut() {
+            // a controller that (re)joined is connected here, not in the
+            // cycle that must wake it (iceoryx2 allocates for it)
+            n.update_connections();
+        }
         let _ = self.joystick.poll();
         let _ = self.avoidance.poll();
         let _ = self.vehicle.poll();
@@ -285,10 +347,6 @@ impl ServiceShell for TrajectoryShell {
             safe_hover,
             x_vehicle: veh.map(|v| v.x_m).unwrap_or([f64::NAN; 3]),
         };
-        // one period per cycle: the service loop runs the cycles a stall
-        // skipped right after it, so fixed steps follow real time (as the
-        // in-process flight's fixed step does)
-        let dt_s = PERIOD_S;
         let o = gen.step(&inp, dt_s);
         if o.input_fault {
             faults |= fault::INPUT_IMPLAUSIBLE;
@@ -310,8 +368,25 @@ impl ServiceShell for TrajectoryShell {
             input_fault: (faults != 0) as u8,
             ..TrajectorySetpoint::zeroed()
         };
+        let mode_changed = self.out.sent() > 0 && self.last_mode != self.sp.mode;
+        self.last_mode = self.sp.mode;
         let _ = self.out.publish(&mut self.sp);
+        if mode_changed {
+            if let Some(n) = self.mode_out.as_mut() {
+                n.notify();
+            }
+        }
         CycleResult::faults(faults)
+    }
+
+    fn wake_fd(&self) -> Option<i32> {
+        self.mode_event.as_ref().map(WakeListener::fd)
+    }
+
+    fn drain_wake(&mut self) -> u64 {
+        let n = self.mode_event.as_mut().map_or(0, WakeListener::drain);
+        self.woken |= n > 0;
+        n
     }
 }
 
@@ -666,6 +741,106 @@ mod tests {
         assert_eq!(w.last().mode, Mode::SafeHover as u8);
     }
 
+    /// Issue 5 (the hold within 10 cm): the supervisor's mode-change event
+    /// runs the safe-hover entry at once, between two deadlines, and the
+    /// generator wakes the controller for the new mode in turn; the event
+    /// cycle does not add time to eq. (4) (the steps still sum to real time).
+    #[test]
+    fn a_mode_event_enters_safe_hover_between_deadlines_and_wakes_the_controller() {
+        let (_g, mut sh, mut w, node) = setup("modeev");
+        assert!(sh.wake_fd().is_some(), "joined the supervisor's mode event");
+        let mut to_trajectory = WakeNotifier::new(&node, &SUPERVISOR_MODE_CHANGED).expect("ev");
+        let mut controller = WakeListener::new(&node, &TRAJECTORY_MODE_CHANGED).expect("ev");
+        let t = fly_north(&mut sh, &mut w, now_ns(), 40);
+        assert_eq!(controller.drain(), 0, "no mode change yet");
+        assert_eq!(sh.drain_wake(), 0, "nothing pending: a spurious wake-up");
+        let moving = w.last_or(sh.last_setpoint());
+        assert!(moving.v_d_mps[0] > 0.1, "{:?}", moving.v_d_mps);
+
+        // 2 ms after the last deadline the supervisor says safe hover
+        let te = t + 2_000_000;
+        w.all_fresh(te, X0, [X0[0] + 1.0, X0[1], X0[2]]);
+        w.supervisor(te, Mode::SafeHover);
+        assert_eq!(to_trajectory.notify(), 1, "one listener: the generator");
+        assert_eq!(sh.drain_wake(), 1);
+        sh.cycle(te);
+        let s = w.last();
+        assert_eq!(s.mode, Mode::SafeHover as u8, "entered at the event");
+        assert_eq!(controller.drain(), 1, "the controller is woken for it");
+        // the event cycle integrated the 2 ms since the deadline, the next
+        // periodic one the remaining 3 ms: x̂_r brakes from the vehicle's
+        // position by |ẋ̂_r| dt each step
+        let x_after_event = s.xr_hat_m[0];
+        let v_after_event = s.v_d_mps[0];
+        assert!(
+            (x_after_event - X0[0] - v_after_event * 0.002).abs() < 1e-9,
+            "{x_after_event} {v_after_event}"
+        );
+        w.all_fresh(t + P_NS, X0, [X0[0] + 1.0, X0[1], X0[2]]);
+        w.supervisor(t + P_NS, Mode::SafeHover);
+        sh.cycle(t + P_NS);
+        let s2 = w.last();
+        assert!(
+            (s2.xr_hat_m[0] - x_after_event - s2.v_d_mps[0] * 0.003).abs() < 1e-9,
+            "{} {}",
+            s2.xr_hat_m[0],
+            s2.v_d_mps[0]
+        );
+        assert_eq!(controller.drain(), 0, "same mode: no new event");
+        // the way out notifies too
+        let tn = t + 2 * P_NS;
+        w.all_fresh(tn, X0, [X0[0] + 1.0, X0[1], X0[2]]);
+        w.supervisor(tn, Mode::Normal);
+        sh.cycle(tn);
+        assert_eq!(w.last().mode, Mode::Normal as u8);
+        assert_eq!(controller.drain(), 1);
+    }
+
+    /// The step lengths of periodic and event cycles add up to real time,
+    /// also after a stall's catch-up cycles (which run the skipped deadlines
+    /// after the newest one).
+    #[test]
+    fn event_and_periodic_steps_sum_to_real_time() {
+        let (_g, mut sh, _w, _n) = setup("dt");
+        let t0 = 1_000_000_000_000u64;
+        let ms = 1_000_000u64;
+        let mut total = 0.0;
+        let periodic = |sh: &mut TrajectoryShell, t: u64, late: u64, total: &mut f64| {
+            haptop_runtime::ipc::set_cycle_lateness_ns(late);
+            let dt = sh.step_dt_s(t + late);
+            haptop_runtime::ipc::set_cycle_lateness_ns(0);
+            *total += dt;
+            dt
+        };
+        let event = |sh: &mut TrajectoryShell, t: u64, total: &mut f64| {
+            sh.woken = true;
+            let dt = sh.step_dt_s(t);
+            *total += dt;
+            dt
+        };
+        assert!((periodic(&mut sh, t0, 0, &mut total) - 0.005).abs() < 1e-12);
+        total = 0.0; // from the first deadline on
+        assert!((event(&mut sh, t0 + 2 * ms, &mut total) - 0.002).abs() < 1e-12);
+        assert!((periodic(&mut sh, t0 + 5 * ms, 0, &mut total) - 0.003).abs() < 1e-12);
+        assert!((periodic(&mut sh, t0 + 10 * ms, 40_000, &mut total) - 0.005).abs() < 1e-12);
+        assert!((event(&mut sh, t0 + 11 * ms, &mut total) - 0.001).abs() < 1e-12);
+        assert!((event(&mut sh, t0 + 12 * ms, &mut total) - 0.001).abs() < 1e-12);
+        assert!((periodic(&mut sh, t0 + 15 * ms, 0, &mut total) - 0.003).abs() < 1e-12);
+        // a stall: woken at 30.1 ms, the loop waits for deadline 35 and
+        // runs the skipped 20, 25 and 30 after it; an event during that
+        // wait integrates at most the one period up to 20
+        assert!((event(&mut sh, t0 + 33 * ms, &mut total) - 0.005).abs() < 1e-12);
+        assert!((periodic(&mut sh, t0 + 35 * ms, 0, &mut total) - 1e-6).abs() < 1e-15);
+        for due in [20, 25, 30] {
+            let late = t0 + 35 * ms - (t0 + due * ms);
+            assert!((periodic(&mut sh, t0 + due * ms, late, &mut total) - 0.005).abs() < 1e-12);
+        }
+        assert!((event(&mut sh, t0 + 37 * ms, &mut total) - 0.002).abs() < 1e-12);
+        assert!((periodic(&mut sh, t0 + 40 * ms, 0, &mut total) - 0.003).abs() < 1e-12);
+        assert!((total - 0.040).abs() < 2e-6, "{total}");
+        assert!((event(&mut sh, t0 + 40 * ms, &mut total) - 1e-6).abs() < 1e-15);
+    }
+
     #[test]
     fn nan_joystick_is_implausible_holds_and_never_propagates() {
         let (_g, mut sh, mut w, _n) = setup("nan");
@@ -806,8 +981,11 @@ mod tests {
 
     #[test]
     fn ten_thousand_cycles_allocate_nothing_on_the_heap() {
-        let (_g, mut sh, mut w, _n) = setup("alloc");
+        let (_g, mut sh, mut w, node) = setup("alloc");
+        // the controller listens: the mode changes below notify it
+        let mut controller = WakeListener::new(&node, &TRAJECTORY_MODE_CHANGED).expect("ev");
         let t0 = fly_north(&mut sh, &mut w, now_ns(), 20);
+        let mut woken = 0;
         let before = sh.published();
         let mut n = 0;
         let mut faults = 0;
@@ -830,9 +1008,11 @@ mod tests {
                 }
             });
             let _ = w.sp.poll();
+            woken += controller.drain();
         }
         let published = sh.published() - before;
         assert_eq!(published, 10_000);
+        assert!(woken >= 2_000, "mode-change events {woken}");
         assert!(faults >= 4_000, "faulty cycles {faults}");
         assert_eq!(n, 0, "{n} heap allocations ({published} samples published)");
     }
