@@ -949,9 +949,13 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
         if changed || tick.is_multiple_of(10) {
             let _ = state_pub.publish(&mut state);
         }
-        if new_mode {
-            if let Some(n) = mode_changed.as_mut() {
+        if let Some(n) = mode_changed.as_mut() {
+            if new_mode {
                 n.notify();
+            } else {
+                // a (re)started trajectory generator is connected here,
+                // not in the notification that has to wake it
+                n.update_connections();
             }
         }
         for ev in &events {

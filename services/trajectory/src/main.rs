@@ -108,7 +108,8 @@ pub struct TrajectoryShell {
     /// Time integrated by event cycles past `grid_ns` \[ns\]; the next
     /// periodic cycle integrates only the rest of its period.
     ahead_ns: u64,
-    /// The mode of the last setpoint published.
+    /// The mode of the last setpoint published (or restored from; Normal
+    /// at a fresh start, so a first setpoint in safe hover notifies too).
     last_mode: u8,
     params: TrajParams,
     gen: Option<TrajectoryGenerator>,
@@ -165,6 +166,7 @@ impl TrajectoryShell {
                 g.restore(&traj_output_of(last));
                 s.gen = Some(g);
                 s.restored = true;
+                s.last_mode = last.mode;
                 s.out.continue_after(last.seq);
             }
         }
@@ -191,24 +193,30 @@ impl TrajectoryShell {
     }
 
     /// The `dt_s` of this cycle's eq. (4) step, such that the steps add up
-    /// to real time. A periodic cycle integrates one period: the service
-    /// loop runs the deadlines a stall skipped right after it, so fixed
-    /// steps follow real time (as the in-process flight's fixed step
-    /// does). An event cycle (a mode change, between two deadlines)
-    /// integrates the time since the last periodic cycle's due time, and
-    /// the next periodic cycle only the rest of its period. Never below
-    /// 1 µs (eq. (4) needs `dt > 0`).
-    fn step_dt_s(&mut self, now_ns: u64) -> f64 {
+    /// to real time. A periodic cycle (due at `now_ns − lateness_ns`)
+    /// integrates one period: the service loop runs the deadlines a stall
+    /// skipped right after it, so fixed steps follow real time (as the
+    /// in-process flight's fixed step does). An event cycle (a mode
+    /// change, between two deadlines) integrates the time since the latest
+    /// periodic cycle's due time, and the next periodic cycle only the rest
+    /// of its period; before any periodic cycle it integrates nothing. A
+    /// step is never below 1 µs (eq. (4) needs `dt > 0`), which adds at
+    /// most 1 µs per such step.
+    fn step_dt_s(&mut self, now_ns: u64, lateness_ns: u64) -> f64 {
         const MIN_NS: u64 = 1_000;
         let period_ns = (PERIOD_S * 1e9) as u64;
-        let ns = if std::mem::take(&mut self.woken) && self.grid_ns > 0 {
-            let ahead = now_ns
-                .saturating_sub(self.grid_ns + self.ahead_ns)
-                .min(period_ns.saturating_sub(self.ahead_ns));
-            self.ahead_ns += ahead;
-            ahead
+        let ns = if std::mem::take(&mut self.woken) {
+            if self.grid_ns == 0 {
+                0 // no deadline yet to count from
+            } else {
+                let ahead = now_ns
+                    .saturating_sub(self.grid_ns + self.ahead_ns)
+                    .min(period_ns.saturating_sub(self.ahead_ns));
+                self.ahead_ns += ahead;
+                ahead
+            }
         } else {
-            let due = now_ns.saturating_sub(haptop_runtime::ipc::cycle_lateness_ns());
+            let due = now_ns.saturating_sub(lateness_ns);
             self.grid_ns = self.grid_ns.max(due);
             period_ns - std::mem::take(&mut self.ahead_ns).min(period_ns)
         };
@@ -220,7 +228,7 @@ impl ServiceShell for TrajectoryShell {
     /// Eq. (4)(5)(6) on the freshest plausible inputs, with the safe-hover
     /// fallbacks of the crate doc. No allocation of its own.
     fn cycle(&mut self, now_ns: u64) -> CycleResult {
-        let dt_s = self.step_dt_s(now_ns);
+        let dt_s = self.step_dt_s(now_ns, haptop_runtime::ipc::cycle_lateness_ns());
         if let Some(n) = self.mode_out.as_mut() {
             // a controller that (re)joined is connected here, not in the
             // cycle that must wake it (iceoryx2 allocates for it)
@@ -368,7 +376,7 @@ impl ServiceShell for TrajectoryShell {
             input_fault: (faults != 0) as u8,
             ..TrajectorySetpoint::zeroed()
         };
-        let mode_changed = self.out.sent() > 0 && self.last_mode != self.sp.mode;
+        let mode_changed = self.last_mode != self.sp.mode;
         self.last_mode = self.sp.mode;
         let _ = self.out.publish(&mut self.sp);
         if mode_changed {
@@ -806,18 +814,20 @@ mod tests {
         let ms = 1_000_000u64;
         let mut total = 0.0;
         let periodic = |sh: &mut TrajectoryShell, t: u64, late: u64, total: &mut f64| {
-            haptop_runtime::ipc::set_cycle_lateness_ns(late);
-            let dt = sh.step_dt_s(t + late);
-            haptop_runtime::ipc::set_cycle_lateness_ns(0);
+            let dt = sh.step_dt_s(t + late, late);
             *total += dt;
             dt
         };
         let event = |sh: &mut TrajectoryShell, t: u64, total: &mut f64| {
             sh.woken = true;
-            let dt = sh.step_dt_s(t);
+            let dt = sh.step_dt_s(t, 0);
             *total += dt;
             dt
         };
+        // an event before any deadline (a restored generator): nothing to
+        // count from, the 1 µs floor, and the grid is not moved
+        assert!((event(&mut sh, t0 - 2 * ms, &mut total) - 1e-6).abs() < 1e-15);
+        assert_eq!((sh.grid_ns, sh.ahead_ns), (0, 0));
         assert!((periodic(&mut sh, t0, 0, &mut total) - 0.005).abs() < 1e-12);
         total = 0.0; // from the first deadline on
         assert!((event(&mut sh, t0 + 2 * ms, &mut total) - 0.002).abs() < 1e-12);
@@ -885,36 +895,78 @@ mod tests {
         assert_eq!(w.last().mode, Mode::SafeHover as u8);
     }
 
-    #[test]
-    fn hot_restart_next_to_a_live_instance_restores_without_a_jump() {
-        let prefix = format!("htrj_{}_restart_", std::process::id());
-        let _g = DomainGuard(prefix.clone());
-        // the old instance flies north on its own thread, publishing at 200 Hz
+    /// An old instance on its own thread, publishing every 5 ms with every
+    /// input fresh (joystick at `x_r`, supervisor in `mode`). Returns once it
+    /// has run 40 cycles: its thread (which returns its last setpoint) and
+    /// the sender that stops it.
+    fn old_instance(
+        prefix: &str,
+        mode: Mode,
+        x_r: [f64; 3],
+    ) -> (
+        std::thread::JoinHandle<TrajectorySetpoint>,
+        std::sync::mpsc::Sender<()>,
+    ) {
         let (tx_ready, rx_ready) = std::sync::mpsc::channel();
         let (tx_stop, rx_stop) = std::sync::mpsc::channel::<()>();
-        let p = prefix.clone();
+        let p = prefix.to_string();
         let old = std::thread::spawn(move || {
             let mut w = World::new(&p);
             let node = open_node("trajectory", &p).expect("node");
             let mut sh = TrajectoryShell::new(&node, TrajParams::default(), 0, 0).expect("old");
             let t0 = now_ns();
-            let mut k = 0u64;
-            let x_r = [X0[0] + 3.0, X0[1], X0[2]];
-            loop {
-                k += 1;
+            for k in 1u64.. {
                 let t = now_ns();
                 w.all_fresh(t, X0, x_r);
+                w.supervisor(t, mode);
                 sh.cycle(t);
                 if k == 40 {
                     tx_ready.send(()).expect("ready");
                 }
                 if rx_stop.try_recv().is_ok() || now_ns() - t0 > 5_000_000_000 {
-                    return *sh.last_setpoint();
+                    break;
                 }
                 std::thread::sleep(std::time::Duration::from_millis(5));
             }
+            *sh.last_setpoint()
         });
-        rx_ready.recv().expect("old instance flying");
+        rx_ready.recv().expect("old instance running");
+        (old, tx_stop)
+    }
+
+    /// A generator restored in safe hover wakes the controller when its
+    /// first own setpoint leaves it (its mode is compared with the restored
+    /// one, not with a fresh start's).
+    #[test]
+    fn a_restored_generator_notifies_its_first_mode_change() {
+        let prefix = format!("htrj_{}_restmode_", std::process::id());
+        let _g = DomainGuard(prefix.clone());
+        let (old, tx_stop) = old_instance(&prefix, Mode::SafeHover, X0);
+        let node = open_node("trajectory", &prefix).expect("node");
+        let mut controller = WakeListener::new(&node, &TRAJECTORY_MODE_CHANGED).expect("ev");
+        let mut sh = TrajectoryShell::new(&node, TrajParams::default(), 500, 0).expect("new");
+        tx_stop.send(()).expect("stop");
+        old.join().expect("old thread");
+        assert!(sh.restored(), "no history from the live instance");
+        let _ = controller.drain(); // the old instance's own changes
+        let mut w = World::new(&prefix);
+        let t = now_ns();
+        w.all_fresh(t, X0, X0);
+        sh.cycle(t);
+        assert_eq!(w.last().mode, Mode::Normal as u8);
+        assert_eq!(
+            controller.drain(),
+            1,
+            "the way out of the restored safe hover"
+        );
+    }
+
+    #[test]
+    fn hot_restart_next_to_a_live_instance_restores_without_a_jump() {
+        let prefix = format!("htrj_{}_restart_", std::process::id());
+        let _g = DomainGuard(prefix.clone());
+        // the old instance flies north on its own thread, publishing at 200 Hz
+        let (old, tx_stop) = old_instance(&prefix, Mode::Normal, [X0[0] + 3.0, X0[1], X0[2]]);
         let node = open_node("trajectory", &prefix).expect("node");
         let sh = TrajectoryShell::new(&node, TrajParams::default(), 500, 0).expect("new");
         tx_stop.send(()).expect("stop");
