@@ -68,8 +68,9 @@ pub const RESTORE_WAIT_MS: u64 = 100;
 /// Setup: how long to wait for the first vehicle state \[ms\] (after that the
 /// loop starts and initialises on the first fresh one).
 pub const VEHICLE_WAIT_MS: u64 = 2_000;
-/// Loop period \[s\] (the `dt_s` of eq. (4) when no wake-up was missed).
-const PERIOD_S: f64 = 0.005;
+/// Loop period \[ns\], the service contract's (`ipc_types::SERVICES`): the
+/// `dt` of eq. (4) of a periodic cycle.
+const PERIOD_NS: u64 = ipc_types::SERVICES[ipc_types::svc::TRAJECTORY as usize].period_us * 1_000;
 
 /// The wire sample back to the generator's state (for `restore`).
 pub fn traj_output_of(s: &TrajectorySetpoint) -> TrajOutput {
@@ -204,21 +205,20 @@ impl TrajectoryShell {
     /// most 1 µs per such step.
     fn step_dt_s(&mut self, now_ns: u64, lateness_ns: u64) -> f64 {
         const MIN_NS: u64 = 1_000;
-        let period_ns = (PERIOD_S * 1e9) as u64;
         let ns = if std::mem::take(&mut self.woken) {
             if self.grid_ns == 0 {
                 0 // no deadline yet to count from
             } else {
                 let ahead = now_ns
                     .saturating_sub(self.grid_ns + self.ahead_ns)
-                    .min(period_ns.saturating_sub(self.ahead_ns));
+                    .min(PERIOD_NS.saturating_sub(self.ahead_ns));
                 self.ahead_ns += ahead;
                 ahead
             }
         } else {
             let due = now_ns.saturating_sub(lateness_ns);
             self.grid_ns = self.grid_ns.max(due);
-            period_ns - std::mem::take(&mut self.ahead_ns).min(period_ns)
+            PERIOD_NS - std::mem::take(&mut self.ahead_ns).min(PERIOD_NS)
         };
         ns.max(MIN_NS) as f64 * 1e-9
     }
