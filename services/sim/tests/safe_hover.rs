@@ -14,6 +14,9 @@
 //! supervisor's mode reaches the trajectory generator and the controller
 //! through iceoryx2 events, about 1 ms) and the telemetry's age: measured
 //! 8.9-9.75 cm there (tests/link.rs, tests/supervisor.rs).
+//!
+//! Inside d*, the second test: safe hover entered while avoidance holds the
+//! vehicle off the wall against the operator's push must not jolt it.
 
 use sim::flight::{Flight, FlightParams};
 use sim::scenario::Scenario;
@@ -56,4 +59,71 @@ fn safe_hover_holds_within_10cm_at_every_phase_of_the_approach() {
         worst.0, worst.1, worst.2
     );
     assert!(worst.0 < 0.0975, "{worst:?}");
+}
+
+/// Entry at `t_entry_s`, then `hold_s` of safe hover: (max |x − x_d|, max
+/// |z − z_entry|, speed at entry, avoidance distance d_min at entry, the
+/// smallest d_min during the hold, d_min at the end).
+fn wall_entry(t_entry_s: f64, hold_s: f64) -> (f64, f64, f64, f64, f64, f64) {
+    let s = Scenario::load("wall").unwrap();
+    let mut f = Flight::new(s, FlightParams::default());
+    while f.world.t_s() < t_entry_s {
+        f.step();
+    }
+    f.sw.safe_hover = true;
+    let z0 = f.world.vehicle.state.x_m[2];
+    let v = f.world.vehicle.state.v_mps;
+    let speed = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    let d0 = f.sw.d_min_m;
+    let (mut dev, mut dz, mut d_low): (f64, f64, f64) = (0.0, 0.0, d0);
+    while f.world.t_s() < t_entry_s + hold_s {
+        f.step();
+        let x = f.world.vehicle.state.x_m;
+        let x_d = f.sw.traj_out.x_d;
+        let e =
+            ((x[0] - x_d[0]).powi(2) + (x[1] - x_d[1]).powi(2) + (x[2] - x_d[2]).powi(2)).sqrt();
+        dev = dev.max(e);
+        dz = dz.max((x[2] - z0).abs());
+        d_low = d_low.min(f.sw.d_min_m);
+    }
+    (dev, dz, speed, d0, d_low, f.sw.d_min_m)
+}
+
+/// The operator pushes toward the wall and avoidance holds the vehicle at
+/// d_min ≈ 1.26 m, `ẋ̂_r ≈ +0.59` m/s against `v̂_ob ≈ −0.58` m/s (from
+/// 5.5 s on). Safe hover there once braked all of `ẋ̂_r` at 5 m/s²: a
+/// 5 m/s² jolt away from the wall, 8.3-10.0 cm from the setpoint and 6-7 cm
+/// of height lost in process (10.4 cm and 10.7 cm in a multi-process
+/// flight). Now only the flown velocity is braked and the cancelled push
+/// is released at `avoid_release_mps2`. Measured: from rest (entries from
+/// 5.5 s) at most 1.9 cm from the setpoint and 1.3 cm of height; over the
+/// whole transition (entries every 50 ms from 5.0 s, still at 0.58 m/s) at
+/// most 9.2 cm from the setpoint (entry at 5.10 s, 0.52 m/s, braking and
+/// then reversing; braking all of `ẋ̂_r` gave up to 10.0 cm at 5.42 s).
+#[test]
+fn safe_hover_against_the_wall_eases_out_without_a_jolt() {
+    let mut worst_moving: f64 = 0.0;
+    for k in 0..51 {
+        let t = 5.0 + 0.05 * k as f64;
+        let (dev, dz, v, d0, d_low, d_end) = wall_entry(t, 4.0);
+        eprintln!(
+            "entry {t:.2} s at {v:.3} m/s, d_min {d0:.3} m: max |x - x_d| {dev:.4} m, \
+             max |dz| {dz:.4} m, d_min {d_low:.3}..{d_end:.3} m"
+        );
+        assert!(dev < 0.10, "entry {t:.2} s: {dev} m from the setpoint");
+        // never pushed toward the wall; avoidance moves it out to d*
+        assert!(d_low > d0 - 0.06, "entry {t:.2} s: d_min {d_low} < {d0}");
+        assert!(d_end > 1.45, "entry {t:.2} s: still at d_min {d_end} m");
+        if t >= 5.5 {
+            assert!(v < 0.1, "entry {t:.2} s: not at rest ({v} m/s)");
+            assert!(
+                dev < 0.03,
+                "entry {t:.2} s: jolt, {dev} m from the setpoint"
+            );
+            assert!(dz < 0.02, "entry {t:.2} s: {dz} m of height lost");
+        } else {
+            worst_moving = worst_moving.max(dev);
+        }
+    }
+    eprintln!("worst |x - x_d| while still moving: {worst_moving:.4} m");
 }

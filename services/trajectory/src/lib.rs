@@ -83,6 +83,17 @@ pub struct TrajParams {
     /// deceleration as x_d, the step as feed-forward) was worse, 9.5 to
     /// 13 cm with up to 9 cm of height lost to the attitude lag.
     pub safe_hover_brake_mps2: f64,
+    /// Release of the part of `ẋ̂_r` that avoidance cancels, whenever `ẋ̂_r`
+    /// is braked to a stop (safe hover, `hold_translation`, input faults)
+    /// \[m/s²\]. Default 1.0, range (0, 50].
+    ///
+    /// With the operator pushing toward a wall, avoidance holds the vehicle
+    /// at rest with `ẋ̂_r ≈ −v̂_ob`. Braking all of `ẋ̂_r` at 5 m/s² then is
+    /// a 5 m/s² jolt away from the wall (measured in the multi-process
+    /// flight: 34° attitude error, 10.7 cm of height lost). Released at
+    /// 1 m/s², the vehicle eases out of the avoidance field instead
+    /// (`sim/tests/safe_hover.rs`, entries at rest against the wall).
+    pub avoid_release_mps2: f64,
 }
 
 impl Default for TrajParams {
@@ -94,6 +105,7 @@ impl Default for TrajParams {
             k_ob_per_s: 20.0,
             yaw_rate_max_radps: 0.8,
             safe_hover_brake_mps2: 5.0,
+            avoid_release_mps2: 1.0,
         }
     }
 }
@@ -147,6 +159,13 @@ impl TrajParams {
             "deceleration of the reference to a stop on safe-hover entry",
             safe_hover_brake_mps2
         ),
+        cs::param_f!(
+            "avoid_release_mps2",
+            "m/s^2",
+            cs::oc(0.0, 50.0),
+            "release of the part of the braked reference velocity that avoidance cancels",
+            avoid_release_mps2
+        ),
     ];
 }
 
@@ -184,6 +203,13 @@ impl TrajParams {
         check_open_closed(
             "safe_hover_brake_mps2",
             self.safe_hover_brake_mps2,
+            0.0,
+            50.0,
+            "m/s^2",
+        )?;
+        check_open_closed(
+            "avoid_release_mps2",
+            self.avoid_release_mps2,
             0.0,
             50.0,
             "m/s^2",
@@ -282,6 +308,44 @@ fn sane3(a: &[f64; 3]) -> bool {
     finite3(a) && a.iter().all(|x| x.abs() <= MAX_ABS_INPUT)
 }
 
+/// One braking step of `ẋ̂_r` (Eq. (4) replaced by a stop, in safe hover,
+/// `hold_translation` and input faults), `dt` \[s\] long.
+///
+/// `ẋ̂_r = u + c`, where `c` is the part that the avoidance velocity `v̂_ob`
+/// of Eq. (5) cancels: the component of `ẋ̂_r` against `v̂_ob`, at most
+/// `|v̂_ob|`. The vehicle flies `ẋ_d = ẋ̂_r + v̂_ob` (Eq. (6)), so `u` is what
+/// it actually flies and is braked at `brake` \[m/s²\]; `c` only holds the
+/// vehicle against the avoidance push (the operator pushing toward a wall
+/// that avoidance holds off) and is released at `release` \[m/s²\], within
+/// what is left of `brake` in this step. Braking `c` as hard as `u` would
+/// turn a vehicle at rest against that equilibrium into a jolt of `brake`
+/// away from the wall. `|Δẋ̂_r| ≤ brake·dt`; the stop is exact.
+fn brake_step(
+    v: Vector3<f64>,
+    v_ob_hat: Vector3<f64>,
+    brake: f64,
+    release: f64,
+    dt: f64,
+) -> Vector3<f64> {
+    let ob = v_ob_hat.norm();
+    let (n, c_mag) = if ob > 0.0 {
+        let n = -v_ob_hat / ob;
+        (n, v.dot(&n).clamp(0.0, ob))
+    } else {
+        (Vector3::zeros(), 0.0)
+    };
+    let c = n * c_mag;
+    let u = v - c;
+    let speed = u.norm();
+    let (u_new, du) = if speed <= brake * dt {
+        (Vector3::zeros(), speed)
+    } else {
+        (u * (1.0 - brake * dt / speed), brake * dt)
+    };
+    let dc = (release * dt).min(brake * dt - du).max(0.0).min(c_mag);
+    u_new + n * (c_mag - dc)
+}
+
 impl TrajectoryGenerator {
     /// A generator at rest at `x0` \[m\] with yaw reference `yaw0_rad` \[rad\].
     ///
@@ -342,12 +406,14 @@ impl TrajectoryGenerator {
     ///
     /// Modes: `safe_hover` (entry sets `x_d = x_vehicle` (`∫v̂_ob` folded into
     /// `x̂_r`) and brakes `ẋ̂_r` at `b = safe_hover_brake_mps2` to a stop: `x_d`
-    /// comes to rest `|ẋ̂_r|²/(2 b)` past the vehicle's position and stays there; when
+    /// comes to rest `|ẋ̂_r|²/(2 b)` past the vehicle's position and stays there
+    /// (the part of `ẋ̂_r` that `v̂_ob` cancels is released at
+    /// `avoid_release_mps2` instead, see `brake_step`); when
     /// `x_d` was more than [`SAFE_HOVER_REBASE_M`] from `x_vehicle`, `ẋ̂_r`
     /// starts at zero instead. Then `x_r` and the yaw target are
     /// ignored while `v̂_ob` still acts; on exit `∫v̂_ob` is folded into
     /// `x̂_r`, so that the re-anchored `x_r = x_d` causes no motion). `hold_translation`: brake `x̂_r` at
-    /// `a_max` to a stop and hold it; `v̂_ob` still acts.
+    /// `a_max` to a stop (the same split) and hold it; `v̂_ob` still acts.
     ///
     /// Faults (reported as `input_fault`, never NaN out): non-finite or
     /// absurd (> [`MAX_ABS_INPUT`]) `x_r`/`xd_r` or `v_ob` → hold as above and
@@ -411,18 +477,13 @@ impl TrajectoryGenerator {
         let v_old = self.xr_hat_dot;
         let v_new = if self.safe_hover || inp.hold_translation || !x_r_ok || !v_ob_ok {
             // Brake to an exact stop: at safe_hover_brake in safe hover,
-            // else at a_max.
+            // else at a_max; the part avoidance cancels is released gently.
             let brake = if self.safe_hover {
                 p.safe_hover_brake_mps2
             } else {
                 p.a_max_mps2
             };
-            let speed = v_old.norm();
-            if speed <= brake * dt {
-                Vector3::zeros()
-            } else {
-                v_old * (1.0 - brake * dt / speed)
-            }
+            brake_step(v_old, self.v_ob_hat, brake, p.avoid_release_mps2, dt)
         } else {
             let e = self.xr_hat - v3(inp.x_r);
             let a = sat3(-p.k_d_per_s() * v_old - p.k_p_per_s2 * e, p.a_max_mps2);

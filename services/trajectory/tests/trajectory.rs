@@ -207,6 +207,78 @@ fn safe_hover_brakes_x_d_to_a_stop_and_avoidance_still_acts() {
     assert!(max_dev < 0.03, "exit drifted {max_dev} m");
 }
 
+/// Safe hover entered at rest against a wall: the operator pushes toward it
+/// (x_r beyond it) and avoidance holds the vehicle off, ẋ̂_r ≈ −v̂_ob. The
+/// vehicle flies ẋ_d = ẋ̂_r + v̂_ob ≈ 0, so nothing may brake at
+/// safe_hover_brake: the part of ẋ̂_r that avoidance cancels is released at
+/// avoid_release, and the setpoint eases away from the wall (avoidance still
+/// acts) without a jolt. Braking all of ẋ̂_r at 5 m/s² (the bug this guards
+/// against) gave |ẍ_d| = 5 m/s² toward the room.
+#[test]
+fn safe_hover_entered_against_a_wall_releases_the_operators_push_gently() {
+    let p = TrajParams::default();
+    let mut g = TrajectoryGenerator::new(p, [0.0, 0.0, -1.0], 0.0);
+    // The operator pushes north; avoidance answers with v_ob south that
+    // grows until the setpoint stands still (a wall ~1.3 m ahead).
+    let push = TrajInput {
+        x_r: [0.3, 0.0, -1.0],
+        ..Default::default()
+    };
+    let mut o = g.output();
+    for _ in 0..2000 {
+        let inp = TrajInput {
+            x_r: [o.xr_hat[0] + 0.6, 0.0, -1.0],
+            v_ob: [-o.xr_hat_dot[0], 0.0, 0.0],
+            ..push
+        };
+        o = g.step(&inp, DT);
+    }
+    assert!(
+        o.xr_hat_dot[0] > 0.5,
+        "operator not pushing: {:?}",
+        o.xr_hat_dot
+    );
+    assert!(norm(o.v_d) < 0.01, "not at rest: {:?}", o.v_d);
+    let v_ob = o.v_ob_hat;
+    let x_entry = o.x_d;
+    let mut inp = TrajInput {
+        x_r: [5.0, 0.0, -1.0],
+        v_ob,
+        safe_hover: true,
+        x_vehicle: x_entry,
+        ..Default::default()
+    };
+    let release = p.avoid_release_mps2;
+    assert!(release < p.safe_hover_brake_mps2);
+    let mut prev = g.output();
+    for k in 0..400 {
+        let o = g.step(&inp, DT);
+        // no jolt: ẍ_d stays within the release rate (v_ob constant)
+        assert!(
+            norm(o.a_d) <= release + 1e-9,
+            "step {k}: |a_d| = {} m/s^2",
+            norm(o.a_d)
+        );
+        // never toward the wall
+        assert!(
+            o.v_d[0] <= 1e-12 && o.x_d[0] <= prev.x_d[0] + 1e-12,
+            "step {k}: {:?}",
+            o.v_d
+        );
+        prev = o;
+    }
+    // the operator's push is gone and avoidance moves the setpoint away
+    assert_eq!(prev.xr_hat_dot, [0.0; 3]);
+    assert!((prev.v_d[0] - v_ob[0]).abs() < 1e-9);
+    assert!(prev.x_d[0] < x_entry[0] - 0.3, "{:?}", prev.x_d);
+    // ... and a person walking up still pushes it sideways
+    inp.v_ob = [v_ob[0], 0.5, 0.0];
+    for _ in 0..200 {
+        prev = g.step(&inp, DT);
+    }
+    assert!((prev.v_d[1] - 0.5).abs() < 1e-6);
+}
+
 /// hold_translation brakes x̂_r within a_max to a stop in v/a_max, then holds;
 /// v̂_ob still acts.
 #[test]
@@ -469,14 +541,16 @@ fn arb_params() -> impl Strategy<Value = TrajParams> {
         0.1..100.0f64,
         1.0..200.0f64,
         0.2..20.0f64,
+        0.05..50.0f64,
     )
-        .prop_map(|(v, a, kp, kob, brake)| TrajParams {
+        .prop_map(|(v, a, kp, kob, brake, release)| TrajParams {
             v_max_mps: v,
             a_max_mps2: a,
             k_p_per_s2: kp,
             k_ob_per_s: kob,
             yaw_rate_max_radps: 0.8,
             safe_hover_brake_mps2: brake,
+            avoid_release_mps2: release,
         })
 }
 
