@@ -365,18 +365,22 @@ impl Run {
     /// Where the vehicle was at `t` \[ns\]: interpolated between the two
     /// vehicle samples acquired around it (by their own acquisition time,
     /// not by when the supervisor saw them, which is a few ms later).
-    /// None when they are more than 20 ms (four telemetry periods) apart:
-    /// a telemetry gap is not interpolated across.
+    /// When they are more than 20 ms (four telemetry periods) apart, or
+    /// none came after `t`, the newest sample before `t`: a telemetry gap
+    /// (killing the controller, which bridges MAVLink, makes one) is not
+    /// interpolated across. None only without any sample.
     pub fn position_at(&self, t: u64) -> Option<[f64; 3]> {
         let v = self.vehicle_samples();
-        let i = v.iter().position(|s| s.0 >= t)?;
+        let Some(i) = v.iter().position(|s| s.0 >= t) else {
+            return v.last().map(|s| s.1);
+        };
         if i == 0 || v[i].0 == t {
             return Some(v[i].1);
         }
         let (t0, x0) = v[i - 1];
         let (t1, x1) = v[i];
         if t1 - t0 > 20 * MS {
-            return None;
+            return Some(x0);
         }
         let f = (t - t0) as f64 / (t1 - t0) as f64;
         Some([0, 1, 2].map(|k| x0[k] + f * (x1[k] - x0[k])))

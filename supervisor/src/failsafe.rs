@@ -9,10 +9,15 @@
 //! restart requests.
 //!
 //! Rules (contracts in `ipc_types::contract`):
-//! - **link loss**: no valid joystick setpoint for `JOYSTICK_MAX_AGE_NS`, the
-//!   device reporting invalid readings, or the joystick's producer (the
-//!   haptic process, `Criticality::Link`) exited or hung → safe hover in the
-//!   same check;
+//! - **link loss**: no valid joystick setpoint for `JOYSTICK_MAX_AGE_NS`
+//!   (a setpoint with the device reporting invalid readings is not valid), or
+//!   the joystick's producer (the haptic process, `Criticality::Link`) exited
+//!   or hung → safe hover in the same check. An invalid device alone waits for
+//!   that age too, with host stalls removed like every other age: the haptic
+//!   loop declares its device stale when the device's last reading is 20 ms
+//!   old, which a host freeze of 20 ms or more makes it do for a healthy
+//!   device (a 60 s flight on this VM: two 36–38 ms freezes, one false safe
+//!   hover when an invalid reading meant safe hover at once);
 //!   a stale laser or vehicle state → safe hover too.
 //! - **leaving safe hover** (and start-up): every stream fresh, a valid
 //!   joystick stream without gap for `RESUME_FRESH_NS`, the handle inside the
@@ -430,6 +435,8 @@ impl Failsafe {
         if joy_stale {
             faults |= fault::JOYSTICK_STALE;
         }
+        // Reported while the device is invalid; a cause of safe hover only
+        // once that has left the stream without a valid setpoint (above).
         if !self.last_device_ok {
             faults |= fault::DEVICE_STALE;
         }
@@ -475,12 +482,13 @@ impl Failsafe {
         }
 
         // Mode.
-        let hover_faults = fault::JOYSTICK_STALE
-            | fault::DEVICE_STALE
-            | fault::LASER_STALE
-            | fault::VEHICLE_STALE
-            | fault::CRASH_LOOP;
-        let cause = faults & hover_faults;
+        let hover_faults =
+            fault::JOYSTICK_STALE | fault::LASER_STALE | fault::VEHICLE_STALE | fault::CRASH_LOOP;
+        let mut cause = faults & hover_faults;
+        if cause & fault::JOYSTICK_STALE != 0 {
+            // why the stream went stale
+            cause |= faults & fault::DEVICE_STALE;
+        }
         let next = match self.mode {
             Mode::Normal if cause != 0 => Mode::SafeHover,
             Mode::Normal => Mode::Normal,
@@ -961,10 +969,57 @@ mod tests {
     }
 
     #[test]
-    fn invalid_device_is_immediate_safe_hover() {
+    fn invalid_device_is_safe_hover_once_the_last_valid_setpoint_is_too_old() {
         let mut f = flying();
+        let last_valid = f.now;
         f.device_ok = false;
-        assert_eq!(f.tick(2 * MS).mode, Mode::SafeHover);
+        let mut hover = None;
+        for _ in 0..100 {
+            let v = f.tick(2 * MS);
+            assert_ne!(v.faults & fault::DEVICE_STALE, 0);
+            if v.mode == Mode::SafeHover {
+                hover = Some(f.now);
+                break;
+            }
+        }
+        let dt = hover.expect("no safe hover") - last_valid;
+        assert!(dt > limits::JOYSTICK_MAX_AGE_NS, "{dt}");
+        assert!(
+            dt <= limits::JOYSTICK_MAX_AGE_NS + 2 * limits::CHECK_PERIOD_NS,
+            "{dt}"
+        );
+        assert!(
+            dt < 100 * MS,
+            "issue 5: within 100 ms of the last valid setpoint"
+        );
+        let cause = f.events.iter().rev().find_map(|e| match e.kind {
+            EventKind::Mode { faults, .. } => Some(faults),
+            _ => None,
+        });
+        assert_eq!(
+            cause,
+            Some(fault::JOYSTICK_STALE | fault::DEVICE_STALE),
+            "the mode event names the device as the cause"
+        );
+    }
+
+    /// The 60 s flight that raised a false safe hover: the host froze for
+    /// 38 ms, and the haptic loop, waking before the device's producer,
+    /// published a few setpoints with `device_ok = 0`. A frozen host is not
+    /// a lost device: the stream is valid again within the joystick's age
+    /// limit, stalls removed.
+    #[test]
+    fn a_device_declared_stale_across_a_host_freeze_is_no_link_loss() {
+        let mut f = flying();
+        for _ in 0..3 {
+            f.now += 38 * MS; // the freeze: no check, no sample
+            f.device_ok = false; // the haptic loop wakes first
+            assert_eq!(f.tick(2 * MS).mode, Mode::Normal);
+            assert_eq!(f.tick(2 * MS).mode, Mode::Normal);
+            f.device_ok = true;
+            assert_eq!(f.run(100).mode, Mode::Normal);
+        }
+        assert_eq!(f.fs.safe_hover_events(), 0);
     }
 
     #[test]
