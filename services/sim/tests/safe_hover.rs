@@ -111,8 +111,9 @@ fn safe_hover_against_the_wall_eases_out_without_a_jolt() {
              max |dz| {dz:.4} m, d_min {d_low:.3}..{d_end:.3} m"
         );
         assert!(dev < 0.10, "entry {t:.2} s: {dev} m from the setpoint");
-        // never pushed toward the wall; avoidance moves it out to d*
-        assert!(d_low > d0 - 0.06, "entry {t:.2} s: d_min {d_low} < {d0}");
+        // a moving entry still stops toward the wall (at most 2.5 cm
+        // measured); avoidance then moves it out to d*
+        assert!(d_low > d0 - 0.04, "entry {t:.2} s: d_min {d_low} < {d0}");
         assert!(d_end > 1.45, "entry {t:.2} s: still at d_min {d_end} m");
         if t >= 5.5 {
             assert!(v < 0.1, "entry {t:.2} s: not at rest ({v} m/s)");
@@ -121,6 +122,9 @@ fn safe_hover_against_the_wall_eases_out_without_a_jolt() {
                 "entry {t:.2} s: jolt, {dev} m from the setpoint"
             );
             assert!(dz < 0.02, "entry {t:.2} s: {dz} m of height lost");
+            // from rest nothing pushes it toward the wall: d_min (of x_d,
+            // from the scans) moves only by their noise, ±1.3 cm measured
+            assert!(d_low > d0 - 0.02, "entry {t:.2} s: d_min {d_low} < {d0}");
         } else {
             worst_moving = worst_moving.max(dev);
         }

@@ -68,7 +68,8 @@ pub struct TrajParams {
     pub k_ob_per_s: f64,
     /// Rate limit of the yaw reference \[rad/s\]. Default 0.8, range (0, 2π].
     pub yaw_rate_max_radps: f64,
-    /// Deceleration of `ẋ̂_r` to a stop on safe-hover entry \[m/s²\]
+    /// Deceleration of `ẋ̂_r` (of the part the vehicle flies, see
+    /// `avoid_release_mps2`) to a stop on safe-hover entry \[m/s²\]
     /// (`hold_translation` and input faults brake at `a_max_mps2`). Default
     /// 5.0 (a 27° tilt, inside the controller's 35° cone), range (0, 50].
     ///
@@ -313,7 +314,10 @@ fn sane3(a: &[f64; 3]) -> bool {
 ///
 /// `ẋ̂_r = u + c`, where `c` is the part that the avoidance velocity `v̂_ob`
 /// of Eq. (5) cancels: the component of `ẋ̂_r` against `v̂_ob`, at most
-/// `|v̂_ob|`. The vehicle flies `ẋ_d = ẋ̂_r + v̂_ob` (Eq. (6)), so `u` is what
+/// `|v̂_ob|` and at most what avoidance commands now along it (`v_ob_in`,
+/// the filter's input this step: when avoidance stops pushing, a laser
+/// gone or a bad `v_ob`, `v̂_ob` decays and nothing of `ẋ̂_r` may be kept
+/// against it). The vehicle flies `ẋ_d = ẋ̂_r + v̂_ob` (Eq. (6)), so `u` is what
 /// it actually flies and is braked at `brake` \[m/s²\]; `c` only holds the
 /// vehicle against the avoidance push (the operator pushing toward a wall
 /// that avoidance holds off) and is released at `release` \[m/s²\], within
@@ -323,6 +327,7 @@ fn sane3(a: &[f64; 3]) -> bool {
 fn brake_step(
     v: Vector3<f64>,
     v_ob_hat: Vector3<f64>,
+    v_ob_in: Vector3<f64>,
     brake: f64,
     release: f64,
     dt: f64,
@@ -330,7 +335,8 @@ fn brake_step(
     let ob = v_ob_hat.norm();
     let (n, c_mag) = if ob > 0.0 {
         let n = -v_ob_hat / ob;
-        (n, v.dot(&n).clamp(0.0, ob))
+        let pushing = (-v_ob_in.dot(&n)).max(0.0);
+        (n, v.dot(&n).clamp(0.0, ob.min(pushing)))
     } else {
         (Vector3::zeros(), 0.0)
     };
@@ -483,7 +489,14 @@ impl TrajectoryGenerator {
             } else {
                 p.a_max_mps2
             };
-            brake_step(v_old, self.v_ob_hat, brake, p.avoid_release_mps2, dt)
+            brake_step(
+                v_old,
+                self.v_ob_hat,
+                v_ob_in,
+                brake,
+                p.avoid_release_mps2,
+                dt,
+            )
         } else {
             let e = self.xr_hat - v3(inp.x_r);
             let a = sat3(-p.k_d_per_s() * v_old - p.k_p_per_s2 * e, p.a_max_mps2);

@@ -279,6 +279,51 @@ fn safe_hover_entered_against_a_wall_releases_the_operators_push_gently() {
     assert!((prev.v_d[1] - 0.5).abs() < 1e-6);
 }
 
+/// The same equilibrium, but avoidance stops pushing at the entry (the
+/// laser lost: the shell feeds v_ob = 0). Then nothing of ẋ̂_r may be kept
+/// against the decaying v̂_ob, or the setpoint would run toward the wall
+/// once v̂_ob is gone: all of ẋ̂_r brakes at safe_hover_brake, exactly like
+/// the 1-D model below (x_d moves toward the wall only while the braked
+/// push outlasts the decaying v̂_ob, by a few mm).
+#[test]
+fn safe_hover_entered_against_a_wall_when_avoidance_stops_brakes_the_whole_push() {
+    let p = TrajParams::default();
+    let mut g = TrajectoryGenerator::new(p, [0.0, 0.0, -1.0], 0.0);
+    let mut o = g.output();
+    for _ in 0..2000 {
+        let inp = TrajInput {
+            x_r: [o.xr_hat[0] + 0.6, 0.0, -1.0],
+            v_ob: [-o.xr_hat_dot[0], 0.0, 0.0],
+            ..Default::default()
+        };
+        o = g.step(&inp, DT);
+    }
+    let x_entry = o.x_d;
+    let inp = TrajInput {
+        x_r: [5.0, 0.0, -1.0],
+        v_ob: [0.0; 3],
+        safe_hover: true,
+        x_vehicle: x_entry,
+        ..Default::default()
+    };
+    // the model: ẋ̂_r braked at b from the entry, v̂_ob decaying at k_ob
+    let (mut v, mut vob, mut x) = (o.xr_hat_dot[0], o.v_ob_hat[0], x_entry[0]);
+    let alpha = 1.0 - (-p.k_ob_per_s * DT).exp();
+    let mut toward_model: f64 = 0.0;
+    let mut toward: f64 = 0.0;
+    for _ in 0..400 {
+        let o = g.step(&inp, DT);
+        v = (v - p.safe_hover_brake_mps2 * DT).max(0.0);
+        vob += (0.0 - vob) * alpha;
+        x += (v + vob) * DT;
+        assert!((o.x_d[0] - x).abs() < 1e-9, "x_d {} vs model {x}", o.x_d[0]);
+        toward_model = toward_model.max(x - x_entry[0]);
+        toward = toward.max(o.x_d[0] - x_entry[0]);
+    }
+    assert!(toward <= toward_model + 1e-9);
+    assert!(toward < 0.01, "{toward} m toward the wall");
+}
+
 /// hold_translation brakes x̂_r within a_max to a stop in v/a_max, then holds;
 /// v̂_ob still acts.
 #[test]
