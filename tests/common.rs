@@ -366,13 +366,18 @@ impl Run {
     /// vehicle samples acquired around it (by their own acquisition time,
     /// not by when the supervisor saw them, which is a few ms later).
     /// When they are more than 20 ms (four telemetry periods) apart, or
-    /// none came after `t`, the newest sample before `t`: a telemetry gap
-    /// (killing the controller, which bridges MAVLink, makes one) is not
-    /// interpolated across. None only without any sample.
+    /// none came after `t`, the newest sample before `t` if it is at most
+    /// 10 ms older than `t`: a telemetry gap (killing the controller, which
+    /// bridges MAVLink, makes one) is not interpolated across. None when
+    /// there is no sample that close.
     pub fn position_at(&self, t: u64) -> Option<[f64; 3]> {
         let v = self.vehicle_samples();
+        let before = |i: usize| {
+            let (t0, x0) = v[i];
+            (t.saturating_sub(t0) <= 10 * MS).then_some(x0)
+        };
         let Some(i) = v.iter().position(|s| s.0 >= t) else {
-            return v.last().map(|s| s.1);
+            return before(v.len().checked_sub(1)?);
         };
         if i == 0 || v[i].0 == t {
             return Some(v[i].1);
@@ -380,21 +385,25 @@ impl Run {
         let (t0, x0) = v[i - 1];
         let (t1, x1) = v[i];
         if t1 - t0 > 20 * MS {
-            return Some(x0);
+            return before(i - 1);
         }
         let f = (t - t0) as f64 / (t1 - t0) as f64;
         Some([0, 1, 2].map(|k| x0[k] + f * (x1[k] - x0[k])))
     }
-    /// Max |x(t) − x(a)| over the vehicle samples acquired in [a, b], with
-    /// x(a) from [`Run::position_at`]: how far the vehicle went from where
-    /// it was at `a`.
+    /// Max |x(t) − x(a)| over the vehicle samples acquired in [a, b] and
+    /// the first one after `b`, with x(a) from [`Run::position_at`]: how far
+    /// the vehicle went from where it was at `a`. The sample after `b`
+    /// covers a window without telemetry (a killed controller bridges no
+    /// MAVLink until it is back at `b`): it says where the vehicle got to.
     pub fn max_displacement(&self, a: u64, b: u64) -> f64 {
         let Some(x0) = self.position_at(a) else {
             return f64::NAN;
         };
-        self.vehicle_samples()
-            .iter()
+        let v = self.vehicle_samples();
+        let after = v.iter().find(|s| s.0 > b);
+        v.iter()
             .filter(|s| s.0 >= a && s.0 <= b)
+            .chain(after)
             .map(|s| dist(s.1, x0))
             .fold(0.0, f64::max)
     }

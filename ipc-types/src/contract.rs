@@ -147,6 +147,11 @@ pub mod limits {
     /// supervisor's 2 ms check, safe hover is out < 100 ms after the last
     /// valid setpoint.
     pub const JOYSTICK_MAX_AGE_NS: u64 = 50_000_000;
+    /// An invalid joystick setpoint (device stale or implausible) is
+    /// forgiven once the stream has been valid again for this long \[ns\];
+    /// an invalid one `JOYSTICK_MAX_AGE_NS` after the first unforgiven one is
+    /// a flapping device: link lost, though valid setpoints still come.
+    pub const DEVICE_STEADY_NS: u64 = 20_000_000;
     /// Leaving safe hover needs a valid joystick stream for this long \[ns\],
     /// with the handle inside the position sphere.
     pub const RESUME_FRESH_NS: u64 = 100_000_000;

@@ -17,7 +17,10 @@
 //!   loop declares its device stale when the device's last reading is 20 ms
 //!   old, which a host freeze of 20 ms or more makes it do for a healthy
 //!   device (a 60 s flight on this VM: two 36–38 ms freezes, one false safe
-//!   hover when an invalid reading meant safe hover at once);
+//!   hover when an invalid reading meant safe hover at once). Invalid
+//!   setpoints are forgiven after `DEVICE_STEADY_NS` of valid stream; a
+//!   device that keeps flapping (an invalid setpoint `JOYSTICK_MAX_AGE_NS`
+//!   after the first unforgiven one) is a lost link too;
 //!   a stale laser or vehicle state → safe hover too.
 //! - **leaving safe hover** (and start-up): every stream fresh, a valid
 //!   joystick stream without gap for `RESUME_FRESH_NS`, the handle inside the
@@ -44,6 +47,7 @@ pub const N: usize = CONTRACTS.len();
 pub struct Limits {
     pub joystick_max_age_ns: u64,
     pub resume_fresh_ns: u64,
+    pub device_steady_ns: u64,
     pub laser_max_age_ns: u64,
     pub vehicle_max_age_ns: u64,
     pub check_period_ns: u64,
@@ -66,6 +70,7 @@ impl Default for Limits {
         Limits {
             joystick_max_age_ns: limits::JOYSTICK_MAX_AGE_NS,
             resume_fresh_ns: limits::RESUME_FRESH_NS,
+            device_steady_ns: limits::DEVICE_STEADY_NS,
             laser_max_age_ns: limits::LASER_MAX_AGE_NS,
             vehicle_max_age_ns: limits::VEHICLE_MAX_AGE_NS,
             check_period_ns: limits::CHECK_PERIOD_NS,
@@ -246,6 +251,9 @@ pub struct Failsafe {
     last_valid_joy_real: u64,
     /// Start of the current gap-free valid joystick stream (virtual).
     stream_since_v: Option<u64>,
+    /// First invalid joystick setpoint not yet forgiven by
+    /// `device_steady_ns` of valid stream (virtual).
+    invalid_since_v: Option<u64>,
     last_in_sphere: bool,
     last_device_ok: bool,
     laser_v: Option<u64>,
@@ -293,6 +301,7 @@ impl Failsafe {
             last_valid_joy_v: None,
             last_valid_joy_real: 0,
             stream_since_v: None,
+            invalid_since_v: None,
             last_in_sphere: false,
             last_device_ok: false,
             laser_v: None,
@@ -419,6 +428,7 @@ impl Failsafe {
                 self.last_valid_joy_real = j.t_ns;
             } else {
                 self.stream_since_v = None;
+                self.invalid_since_v.get_or_insert(jv);
             }
             self.last_device_ok = j.device_ok;
             self.last_in_sphere = j.in_sphere;
@@ -431,7 +441,20 @@ impl Failsafe {
         }
         let stale = |t: Option<u64>, max: u64| t.is_none_or(|t| vnow.saturating_sub(t) > max);
         let mut faults = 0u32;
-        let joy_stale = stale(self.last_valid_joy_v, self.limits.joystick_max_age_ns);
+        if self
+            .stream_since_v
+            .is_some_and(|s| vnow.saturating_sub(s) >= self.limits.device_steady_ns)
+        {
+            self.invalid_since_v = None;
+        }
+        // Invalid setpoints for longer than the joystick's age limit, with
+        // too little valid stream between them to forgive them: a flapping
+        // device, as unusable as a silent one.
+        let flapping = self
+            .invalid_since_v
+            .is_some_and(|s| vnow.saturating_sub(s) > self.limits.joystick_max_age_ns);
+        let joy_old = stale(self.last_valid_joy_v, self.limits.joystick_max_age_ns);
+        let joy_stale = flapping || joy_old;
         if joy_stale {
             faults |= fault::JOYSTICK_STALE;
         }
@@ -440,7 +463,8 @@ impl Failsafe {
         if !self.last_device_ok {
             faults |= fault::DEVICE_STALE;
         }
-        if joy_stale && self.stream_since_v.is_some() {
+        // (a flapping device resets the stream at each invalid setpoint)
+        if joy_old && self.stream_since_v.is_some() {
             self.stream_since_v = None;
         }
         if self.limits.laser_expected && stale(self.laser_v, self.limits.laser_max_age_ns) {
@@ -1001,6 +1025,35 @@ mod tests {
             Some(fault::JOYSTICK_STALE | fault::DEVICE_STALE),
             "the mode event names the device as the cause"
         );
+    }
+
+    /// A device that flaps (valid for 10 ms, invalid for 10 ms) always has a
+    /// valid setpoint younger than the joystick's age limit, yet is no
+    /// usable stream: safe hover once the first invalid setpoint is 50 ms
+    /// old, and no resume while it flaps.
+    #[test]
+    fn a_flapping_device_is_a_lost_link() {
+        let mut f = flying();
+        // produced 1 ms before the check that sees it (the fake's stream)
+        let first_invalid = f.now + 2 * MS - MS;
+        let mut hover = None;
+        for k in 0..500u64 {
+            f.device_ok = (k / 5) % 2 == 1;
+            let v = f.tick(2 * MS);
+            if v.mode == Mode::SafeHover && hover.is_none() {
+                hover = Some(f.now);
+            }
+        }
+        let dt = hover.expect("a flapping device never made safe hover") - first_invalid;
+        assert!(dt > limits::JOYSTICK_MAX_AGE_NS, "{dt}");
+        assert!(
+            dt <= limits::JOYSTICK_MAX_AGE_NS + 2 * limits::CHECK_PERIOD_NS,
+            "{dt}"
+        );
+        assert_eq!(f.fs.mode(), Mode::SafeHover, "resumed while flapping");
+        // steady again: resumes after RESUME_FRESH_NS
+        f.device_ok = true;
+        assert_eq!(f.run(200).mode, Mode::Normal);
     }
 
     /// The 60 s flight that raised a false safe hover: the host froze for

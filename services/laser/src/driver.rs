@@ -112,6 +112,24 @@ impl Default for DriverParams {
     }
 }
 
+/// A cycle of the I/O shell that took longer than its read timeout by more
+/// than this \[ns\] means the host froze the driver (a read returns after
+/// the timeout at the latest, plus scheduling jitter of well under 1 ms).
+pub const HOST_FREEZE_MARGIN_NS: u64 = 5_000_000;
+
+/// How long the host froze the driver in a shell cycle of `cycle_ns` \[ns\]
+/// (from one read's return to the next) with a read timeout of
+/// `read_timeout_ns`: the excess over the timeout when it exceeds
+/// [`HOST_FREEZE_MARGIN_NS`], else 0. Feed it to [`Driver::excuse`].
+pub fn host_freeze_ns(cycle_ns: u64, read_timeout_ns: u64) -> u64 {
+    let excess = cycle_ns.saturating_sub(read_timeout_ns);
+    if excess > HOST_FREEZE_MARGIN_NS {
+        excess
+    } else {
+        0
+    }
+}
+
 /// Where the Hokuyo is found by default: its udev name
 /// (`deploy/99-haptop.rules`).
 pub const DEFAULT_DEVICE_PATH: &str = "/dev/hokuyo";
@@ -673,6 +691,28 @@ impl Driver {
                 ranges_mm: [0; MAX_STEPS],
             },
             counters: DriverCounters::default(),
+        }
+    }
+
+    /// The host did not run the driver for `frozen_ns` \[ns\] (a freeze the
+    /// I/O shell measured, see [`host_freeze_ns`]): the running stall and
+    /// reply deadlines move on by it, so the sensor's silence while the
+    /// driver itself could not listen is not counted against the sensor.
+    ///
+    /// Without this, a host freeze of two to three scan periods (this VM
+    /// freezes every process for 10–100 ms at times) turned into a stall
+    /// fault and a restart of the stream: in a 60 s flight two freezes of
+    /// 56 and 63 ms left no scan for 190 ms, and the supervisor, which
+    /// removes the freezes from every age, still saw the laser stale.
+    pub fn excuse(&mut self, frozen_ns: u64) {
+        match &mut self.phase {
+            Phase::Streaming { stall_at_ns } => {
+                *stall_at_ns = stall_at_ns.saturating_add(frozen_ns);
+            }
+            Phase::Await { deadline_ns, .. } => {
+                *deadline_ns = deadline_ns.saturating_add(frozen_ns);
+            }
+            Phase::Closed { .. } | Phase::Backoff { .. } => {}
         }
     }
 

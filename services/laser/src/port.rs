@@ -11,7 +11,7 @@
 //!
 //! This is the only part of the crate that does I/O or reads a clock.
 
-use crate::driver::{Driver, Event, Link, StampedScan};
+use crate::driver::{host_freeze_ns, Driver, Event, Link, StampedScan};
 use std::io::{Read, Write};
 use std::path::Path;
 use std::time::Duration;
@@ -86,6 +86,8 @@ pub fn run<H: PortHooks>(
     let mut port: Option<serialport::TTYPort> = None;
     let mut buf = [0u8; 4096];
     let path = device.to_string_lossy();
+    let timeout_ns = timeout.as_nanos() as u64;
+    let mut last_read = clock();
     while !stop() {
         let now = clock();
         if port.is_none() {
@@ -105,6 +107,7 @@ pub fn run<H: PortHooks>(
                 std::thread::sleep(timeout);
             }
             hooks.on_cycle(driver, clock());
+            last_read = clock();
             continue;
         }
         let read = match port.as_mut() {
@@ -112,6 +115,12 @@ pub fn run<H: PortHooks>(
             None => continue,
         };
         let now = clock();
+        // a cycle far longer than the read timeout: the host froze us
+        let frozen = host_freeze_ns(now.saturating_sub(last_read), timeout_ns);
+        last_read = now;
+        if frozen > 0 {
+            driver.excuse(frozen);
+        }
         match read {
             Ok(0) => step(driver, Event::IoError, now, &mut port, hooks),
             Ok(n) => step(driver, Event::Bytes(&buf[..n]), now, &mut port, hooks),

@@ -5,7 +5,10 @@ mod common;
 
 use common::{scan_bytes, Sensor};
 use laser::codec::{push_param_line, push_status, Reply, ScanDecoder};
-use laser::driver::{Driver, DriverParams, DriverState, Event, FaultKind, SensorInfo};
+use laser::driver::{
+    host_freeze_ns, Driver, DriverParams, DriverState, Event, FaultKind, SensorInfo,
+    HOST_FREEZE_MARGIN_NS,
+};
 
 const MS: u64 = 1_000_000;
 
@@ -166,6 +169,72 @@ fn a_stream_that_stops_is_a_stall_after_the_configured_periods() {
         (periods - p.stall_periods).abs() < 0.02,
         "stall after {periods} periods"
     );
+}
+
+/// A host freeze that the shell measured (the driver did not run) is not
+/// the sensor's silence: the stall comes `stall_periods` of the driver's
+/// own running time after the last scan, the freeze added. Two freezes of
+/// 56 and 63 ms in a 60 s flight made a stall fault, a stream restart and
+/// a false safe hover before.
+#[test]
+fn a_host_freeze_is_not_counted_as_a_stall() {
+    let p = DriverParams::default();
+    let mut drv = Driver::new(p);
+    let mut s = Sensor::new();
+    let mut t = 1_000 * MS;
+    connect(&mut drv, &mut s, &mut t);
+    t += 25 * MS;
+    drv.step(Event::Bytes(&scan_bytes(1050)), t, &mut s);
+    let last = t;
+    // 10 ms of ticks, then the host freezes the driver for 56 ms, it
+    // runs 6 ms, and freezes 63 ms: 135 ms after the last scan, more than
+    // the 75 ms stall limit in real time
+    let timeout = 2 * MS;
+    let mut prev = t;
+    for (run_ms, freeze_ms) in [(10u64, 56u64), (6, 63)] {
+        for _ in 0..run_ms / 2 {
+            t += timeout;
+            assert_eq!(host_freeze_ns(t - prev, timeout), 0);
+            prev = t;
+            drv.step(Event::Tick, t, &mut s);
+        }
+        t += freeze_ms * MS;
+        let frozen = host_freeze_ns(t - prev, timeout);
+        assert_eq!(frozen, freeze_ms * MS - timeout);
+        prev = t;
+        drv.excuse(frozen);
+        drv.step(Event::Tick, t, &mut s);
+        assert_eq!(drv.state(), DriverState::Streaming, "stall at a freeze");
+    }
+    // the next scan is simply taken
+    t += 3 * MS;
+    drv.step(Event::Bytes(&scan_bytes(1075)), t, &mut s);
+    assert_eq!(s.published, 2);
+    assert!(t - last > 100 * MS);
+    // a sensor that is silent while the driver runs still stalls on time
+    let last = t;
+    while drv.state() == DriverState::Streaming {
+        t += MS / 4;
+        drv.step(Event::Tick, t, &mut s);
+    }
+    assert_eq!(drv.last_fault(), Some(FaultKind::Stall));
+    let periods = (t - last) as f64 / 25e6;
+    assert!((periods - p.stall_periods).abs() < 0.02, "{periods}");
+}
+
+#[test]
+fn host_freeze_is_the_excess_of_a_cycle_over_the_read_timeout() {
+    let timeout = 2 * MS;
+    assert_eq!(host_freeze_ns(0, timeout), 0);
+    assert_eq!(host_freeze_ns(timeout, timeout), 0);
+    assert_eq!(host_freeze_ns(timeout + HOST_FREEZE_MARGIN_NS, timeout), 0);
+    assert_eq!(
+        host_freeze_ns(timeout + HOST_FREEZE_MARGIN_NS + 1, timeout),
+        HOST_FREEZE_MARGIN_NS + 1
+    );
+    assert_eq!(host_freeze_ns(62 * MS, timeout), 60 * MS);
+    // a slower configured read timeout is no freeze
+    assert_eq!(host_freeze_ns(50 * MS, 50 * MS), 0);
 }
 
 #[test]
