@@ -136,6 +136,12 @@ impl Flight {
             .expect("starting haptop")
     }
 
+    /// `file` of the flight's output, None when it is missing or not JSON.
+    pub fn try_json(&self, file: &str) -> Option<serde_json::Value> {
+        let t = std::fs::read_to_string(self.out.join(file)).ok()?;
+        serde_json::from_str(&t).ok()
+    }
+
     pub fn json(&self, file: &str) -> serde_json::Value {
         let p = self.out.join(file);
         let t = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));

@@ -28,7 +28,13 @@ fn fly_linked(
     let mut child = f.start(scenario, extra);
     let st = wait_timeout(&mut child, Duration::from_secs(150)).expect("flight timed out");
     let out = child.wait_with_output().unwrap();
-    let summary = f.json("summary.json");
+    let Some(summary) = f.try_json("summary.json") else {
+        panic!(
+            "{scenario} {extra:?}: no summary.json ({st}); the supervisor's events: {:#}\nstderr:\n{}",
+            f.try_json("events.json").unwrap_or_default()["events"],
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
     assert!(
         st.success() && summary["pass"] == true,
         "{scenario} {extra:?} failed ({st}):\n{summary:#}\nstdout:\n{}\nstderr:\n{}",

@@ -151,6 +151,12 @@ fn a_silent_sensor_times_out_after_the_qt_retries() {
 #[test]
 fn a_stream_that_stops_is_a_stall_after_the_configured_periods() {
     let p = DriverParams::default();
+    let (mut drv, mut s, t) = streaming_after_one_scan(p);
+    assert_stalls_after(&mut drv, &mut s, t, p.stall_periods);
+}
+
+/// A driver streaming with `p`, one scan published at the returned time.
+fn streaming_after_one_scan(p: DriverParams) -> (Driver, Sensor, u64) {
     let mut drv = Driver::new(p);
     let mut s = Sensor::new();
     let mut t = 1_000 * MS;
@@ -158,17 +164,20 @@ fn a_stream_that_stops_is_a_stall_after_the_configured_periods() {
     t += 25 * MS;
     drv.step(Event::Bytes(&scan_bytes(1050)), t, &mut s);
     assert_eq!(s.published, 1);
+    (drv, s, t)
+}
+
+/// Ticks every 0.25 ms from `t`, when the last scan came, until the driver
+/// leaves streaming: that must be a stall, `periods` scan periods later.
+fn assert_stalls_after(drv: &mut Driver, s: &mut Sensor, mut t: u64, periods: f64) {
     let last = t;
     while drv.state() == DriverState::Streaming {
         t += MS / 4;
-        drv.step(Event::Tick, t, &mut s);
+        drv.step(Event::Tick, t, s);
     }
     assert_eq!(drv.last_fault(), Some(FaultKind::Stall));
-    let periods = (t - last) as f64 / 25e6;
-    assert!(
-        (periods - p.stall_periods).abs() < 0.02,
-        "stall after {periods} periods"
-    );
+    let got = (t - last) as f64 / 25e6;
+    assert!((got - periods).abs() < 0.02, "stall after {got} periods");
 }
 
 /// A host freeze that the shell measured (the driver did not run) is not
@@ -179,12 +188,7 @@ fn a_stream_that_stops_is_a_stall_after_the_configured_periods() {
 #[test]
 fn a_host_freeze_is_not_counted_as_a_stall() {
     let p = DriverParams::default();
-    let mut drv = Driver::new(p);
-    let mut s = Sensor::new();
-    let mut t = 1_000 * MS;
-    connect(&mut drv, &mut s, &mut t);
-    t += 25 * MS;
-    drv.step(Event::Bytes(&scan_bytes(1050)), t, &mut s);
+    let (mut drv, mut s, mut t) = streaming_after_one_scan(p);
     let last = t;
     // 10 ms of ticks, then the host freezes the driver for 56 ms, it
     // runs 6 ms, and freezes 63 ms: 135 ms after the last scan, more than
@@ -212,14 +216,7 @@ fn a_host_freeze_is_not_counted_as_a_stall() {
     assert_eq!(s.published, 2);
     assert!(t - last > 100 * MS);
     // a sensor that is silent while the driver runs still stalls on time
-    let last = t;
-    while drv.state() == DriverState::Streaming {
-        t += MS / 4;
-        drv.step(Event::Tick, t, &mut s);
-    }
-    assert_eq!(drv.last_fault(), Some(FaultKind::Stall));
-    let periods = (t - last) as f64 / 25e6;
-    assert!((periods - p.stall_periods).abs() < 0.02, "{periods}");
+    assert_stalls_after(&mut drv, &mut s, t, p.stall_periods);
 }
 
 #[test]
