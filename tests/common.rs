@@ -136,16 +136,15 @@ impl Flight {
             .expect("starting haptop")
     }
 
-    /// `file` of the flight's output, None when it is missing or not JSON.
-    pub fn try_json(&self, file: &str) -> Option<serde_json::Value> {
-        let t = std::fs::read_to_string(self.out.join(file)).ok()?;
-        serde_json::from_str(&t).ok()
+    /// `file` of the flight's output, or why it cannot be read as JSON.
+    pub fn try_json(&self, file: &str) -> Result<serde_json::Value, String> {
+        let p = self.out.join(file);
+        let t = std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?;
+        serde_json::from_str(&t).map_err(|e| format!("{}: {e}", p.display()))
     }
 
     pub fn json(&self, file: &str) -> serde_json::Value {
-        let p = self.out.join(file);
-        let t = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-        serde_json::from_str(&t).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+        self.try_json(file).unwrap_or_else(|e| panic!("{e}"))
     }
 
     /// The service pids of the running flight, once the supervisor wrote them.

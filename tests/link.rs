@@ -28,13 +28,13 @@ fn fly_linked(
     let mut child = f.start(scenario, extra);
     let st = wait_timeout(&mut child, Duration::from_secs(150)).expect("flight timed out");
     let out = child.wait_with_output().unwrap();
-    let Some(summary) = f.try_json("summary.json") else {
+    let summary = f.try_json("summary.json").unwrap_or_else(|e| {
         panic!(
-            "{scenario} {extra:?}: no summary.json ({st}); the supervisor's events: {:#}\nstderr:\n{}",
+            "{scenario} {extra:?}: {e} ({st}); the supervisor's events: {:#}\nstderr:\n{}",
             f.try_json("events.json").unwrap_or_default()["events"],
             String::from_utf8_lossy(&out.stderr)
-        );
-    };
+        )
+    });
     assert!(
         st.success() && summary["pass"] == true,
         "{scenario} {extra:?} failed ({st}):\n{summary:#}\nstdout:\n{}\nstderr:\n{}",
@@ -135,7 +135,7 @@ fn partition_means_safe_hover_within_100ms_then_resume_after_recentring() {
         "partition: safe hover {:.2} s",
         (resume_t - hover_t) as f64 * 1e-9
     );
-    // Issue 5: within 10 cm. Measured 9.0-9.2 cm (the stop from ~0.6 m/s at
+    // Issue 5: within 10 cm. Measured 8.9-9.3 cm (the stop from ~0.6 m/s at
     // the autopilot's attitude limit: services/sim/tests/safe_hover.rs).
     assert!(hold < 0.10, "{hold}");
     let jump = r.max_setpoint_step_around(resume_t);
@@ -255,7 +255,7 @@ fn killed_link_ends_are_back_within_300ms_and_the_vehicle_holds() {
             "{name}: safe hover {hover_ms} ms after the last setpoint"
         );
         // Issue 5: within 10 cm of where it was. Mid-approach (~0.6 m/s)
-        // measured 9.2-9.75 cm: the autopilot's attitude response bounds the
+        // measured 9.2-9.8 cm: the autopilot's attitude response bounds the
         // stop (services/sim/tests/safe_hover.rs), the event path from the
         // supervisor's mode to the braking target adds ~1 ms (0.6 mm).
         assert!(hold < 0.10, "{name}: hold {hold} m");

@@ -72,7 +72,7 @@ fn link_loss_means_safe_hover_then_resume_after_recentring() {
         settled,
         (resume_t - hover_t) as f64 * 1e-9
     );
-    // Issue 5: within 10 cm. Measured 8.9-9.2 cm entering at ~0.6 m/s: x_d
+    // Issue 5: within 10 cm. Measured 8.9-9.3 cm entering at ~0.6 m/s: x_d
     // braked at safe_hover_brake_mps2 plus the autopilot's attitude lag
     // (services/sim/tests/safe_hover.rs: 9.55 cm at the worst phase in
     // process). Also require the settled hold.

@@ -21,24 +21,33 @@
 use sim::flight::{Flight, FlightParams};
 use sim::scenario::Scenario;
 
-/// Max |x(t) − x(t_entry)| over the `hold_s` after safe hover at `t_entry_s`,
-/// and the speed at entry.
-fn hold_after(t_entry_s: f64, hold_s: f64) -> (f64, f64) {
+/// |a − b| \[m\].
+fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
+    haptop_core::v3(a).metric_distance(&haptop_core::v3(b))
+}
+
+/// The `wall` flight, in safe hover from `t_entry_s` on, and its speed at
+/// the entry \[m/s\].
+fn safe_hover_at(t_entry_s: f64) -> (Flight, f64) {
     let s = Scenario::load("wall").unwrap();
     let mut f = Flight::new(s, FlightParams::default());
     while f.world.t_s() < t_entry_s {
         f.step();
     }
     f.sw.safe_hover = true;
+    let speed = haptop_core::v3(f.world.vehicle.state.v_mps).norm();
+    (f, speed)
+}
+
+/// Max |x(t) − x(t_entry)| over the `hold_s` after safe hover at `t_entry_s`,
+/// and the speed at entry.
+fn hold_after(t_entry_s: f64, hold_s: f64) -> (f64, f64) {
+    let (mut f, speed) = safe_hover_at(t_entry_s);
     let x0 = f.world.vehicle.state.x_m;
-    let v = f.world.vehicle.state.v_mps;
-    let speed = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
     let mut max: f64 = 0.0;
     while f.world.t_s() < t_entry_s + hold_s {
         f.step();
-        let x = f.world.vehicle.state.x_m;
-        let d = ((x[0] - x0[0]).powi(2) + (x[1] - x0[1]).powi(2) + (x[2] - x0[2]).powi(2)).sqrt();
-        max = max.max(d);
+        max = max.max(dist(f.world.vehicle.state.x_m, x0));
     }
     (max, speed)
 }
@@ -65,24 +74,14 @@ fn safe_hover_holds_within_10cm_at_every_phase_of_the_approach() {
 /// |z − z_entry|, speed at entry, avoidance distance d_min at entry, the
 /// smallest d_min during the hold, d_min at the end).
 fn wall_entry(t_entry_s: f64, hold_s: f64) -> (f64, f64, f64, f64, f64, f64) {
-    let s = Scenario::load("wall").unwrap();
-    let mut f = Flight::new(s, FlightParams::default());
-    while f.world.t_s() < t_entry_s {
-        f.step();
-    }
-    f.sw.safe_hover = true;
+    let (mut f, speed) = safe_hover_at(t_entry_s);
     let z0 = f.world.vehicle.state.x_m[2];
-    let v = f.world.vehicle.state.v_mps;
-    let speed = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
     let d0 = f.sw.d_min_m;
     let (mut dev, mut dz, mut d_low): (f64, f64, f64) = (0.0, 0.0, d0);
     while f.world.t_s() < t_entry_s + hold_s {
         f.step();
         let x = f.world.vehicle.state.x_m;
-        let x_d = f.sw.traj_out.x_d;
-        let e =
-            ((x[0] - x_d[0]).powi(2) + (x[1] - x_d[1]).powi(2) + (x[2] - x_d[2]).powi(2)).sqrt();
-        dev = dev.max(e);
+        dev = dev.max(dist(x, f.sw.traj_out.x_d));
         dz = dz.max((x[2] - z0).abs());
         d_low = d_low.min(f.sw.d_min_m);
     }
