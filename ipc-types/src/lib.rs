@@ -19,6 +19,8 @@ use iceoryx2::prelude::ZeroCopySend;
 mod topics;
 pub use topics::*;
 pub mod contract;
+pub mod input;
+pub use input::{accept, judge, max_age, Aged, Judged};
 
 /// Maximum number of laser returns in one scan (UTM-30LN: steps 0..=1080).
 pub const MAX_BEAMS: usize = 1081;

@@ -18,9 +18,9 @@
 //! spawn mode; `haptop restart` answers with the systemctl command to use.
 
 use crate::launch::{self, Proc};
-use crate::spawn::failsafe::{self, Action, Failsafe};
 use crate::spawn::{log_event, newest, record, EventRecord};
 use anyhow::{bail, Context, Result};
+use failsafe::{self, Action, Failsafe};
 use haptop_runtime::log::{info, warn};
 use haptop_runtime::{now_ns, Pub, Sub};
 use ipc_types::*;

@@ -15,8 +15,6 @@
 //! status/restart socket is described in `control.rs`.
 
 // Declared here (main.rs is the lead's): the pure failsafe logic.
-#[path = "failsafe.rs"]
-pub mod failsafe;
 
 use crate::launch::{self, Proc};
 use crate::reference::{self, Reference};

@@ -41,12 +41,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 /// The iceoryx2 node type every haptop process uses.
 pub type IpcNode = Node<RtIpc>;
 
-/// A sample stamped this far in the FUTURE of the reader's `now` is still
-/// accepted as fresh \[ns\]: the reader samples `now` at its wake-up and a
-/// producer on another CPU may publish between that instant and the poll
-/// (at most one cycle of a 1 kHz loop, plus scheduling slack). Anything
-/// further ahead is from a wrong clock and is never fresh.
-pub const FUTURE_TOLERANCE_NS: u64 = 2_000_000;
+/// See [`ipc_types::input::FUTURE_TOLERANCE_NS`] (one definition).
+pub use ipc_types::input::FUTURE_TOLERANCE_NS;
 
 /// How long `Pub::new` / `Sub::new` retry a transient open/create race.
 pub(crate) const OPEN_RETRY_TOTAL_MS: u64 = 1_000;
@@ -409,6 +405,14 @@ pub fn is_fresh(t_ns: u64, now_ns: u64, max_age_ns: u64) -> bool {
         && now_ns.saturating_sub(t_ns) <= max_age_ns.saturating_add(cycle_lateness_ns())
 }
 
+/// The clock a step judges its inputs' ages against: the time this cycle
+/// was due, `now_ns` minus the current cycle's lateness (see [`is_fresh`]
+/// for why a late wake-up must not age the inputs).
+#[inline]
+pub fn step_clock_ns(now_ns: u64) -> u64 {
+    now_ns.saturating_sub(cycle_lateness_ns())
+}
+
 /// A subscriber of `T` that holds the newest sample in place, in the
 /// publisher's shared memory: zero-copy on the receiving side too. Every
 /// older sample is returned to its publisher as soon as a newer one arrives,
@@ -536,6 +540,13 @@ impl<T: TopicOf + Default> Sub<T> {
             Some(s) if is_fresh(s.t_ns(), now_ns, max_age_ns) => Some(s),
             _ => None,
         }
+    }
+
+    /// The newest sample with its age at the step clock of a cycle woken at
+    /// `now_ns` ([`step_clock_ns`]): what a step's inputs are made of.
+    #[inline]
+    pub fn aged(&self, now_ns: u64) -> Option<ipc_types::Aged<'_, T>> {
+        ipc_types::Aged::at(self.latest(), step_clock_ns(now_ns))
     }
 
     /// Age of the newest sample at `now_ns` \[ns\] (negative: from the future).
