@@ -112,6 +112,12 @@ pub const FAULT_KINDS: &[FaultKind] = &[
         needs_duration: true,
         description: "the WiFi link between ground station and vehicle drops for duration_s",
     },
+    FaultKind {
+        name: "autopilot_silent",
+        targets: &["autopilot"],
+        needs_duration: true,
+        description: "the autopilot stops sending its state (attitude, position) for duration_s",
+    },
 ];
 
 /// Names of the built-in scenarios, in the order of `scenarios/README.md`.
@@ -205,6 +211,21 @@ pub struct Fault {
     pub target: String,
     /// How long it lasts \[s\] (0 for instantaneous kinds).
     pub duration_s: f64,
+    /// Where the fault stands in its file, `file:line:col` of its `kind`,
+    /// for a flight mode that cannot inject it to refuse it there.
+    pub at: String,
+}
+
+impl Fault {
+    /// The error a flight mode gives for a fault it cannot inject.
+    pub fn refuse(&self, why: &str) -> ScenarioError {
+        ScenarioError {
+            origin: self.at.clone(),
+            line: None,
+            column: None,
+            message: format!("fault `{}` on `{}`: {why}", self.kind, self.target),
+        }
+    }
 }
 
 /// Which acceptance checks judge the flight.
@@ -1025,11 +1046,13 @@ impl Ctx<'_> {
                 }
                 None => 0.0,
             };
+            let (line, col) = line_col(self.text, f.kind.span().start);
             out.push(Fault {
                 t_s,
                 kind: kind_name.clone(),
                 target: target.clone(),
                 duration_s,
+                at: format!("{}:{line}:{col}", self.origin),
             });
         }
         Ok(out)
