@@ -1,19 +1,12 @@
 //! The deterministic in-process flight: the world (vehicle, autopilot,
-//! laser, joystick and hand) and the flight software (haptic, avoidance,
-//! trajectory, controller) on one fixed 1 ms step.
+//! laser, joystick and hand) on one fixed 1 ms step, and the flight software
+//! of both hosts as [`Software`] composes it from the services' own steps,
+//! with the supervisor's failsafe and the scenario's faults
+//! (`crate::software` has the schedule).
 //!
-//! Each part runs at its real rate and reads the *latest published* output of
-//! the others, exactly as the processes read the latest iceoryx2 sample, so the
-//! in-process run sees the same one-sample delays as the multi-process one:
-//!
-//! | part | rate | reads |
-//! |---|---|---|
-//! | world physics + LL autopilot | 1 kHz | device command, attitude target |
-//! | laser | 40 Hz | vehicle pose |
-//! | haptic | 1 kHz | device state, x_d, x, obstacle map |
-//! | avoidance | 100 Hz | scan, vehicle pose, x_d, x_r |
-//! | trajectory | 200 Hz | x_r, v_ob, gate, mode, x |
-//! | controller | 200 Hz | setpoint, vehicle state |
+//! As in the multi-process flight, the world is frozen until the software
+//! produces (a joystick setpoint, a trajectory setpoint and an attitude
+//! command): the scenario's clock starts then.
 
 use crate::autopilot::{Autopilot, AutopilotParams};
 use crate::joystick::{DeviceParams, HandParams, Joystick};
@@ -21,10 +14,12 @@ use crate::laser::{LaserModel, LaserParams};
 use crate::report::{Recorder, Row};
 use crate::scenario::Scenario;
 use crate::vehicle::{Vehicle, VehicleParams};
-use avoidance::{AvoidParams, BlindMemory, BlindSpot, Features, ScanGeometry};
-use controller::{AttitudeTarget, CtrlInput, CtrlParams};
-use haptic::{HapticInput, HapticLoop, HapticOutput, HapticParams};
-use trajectory::{TrajInput, TrajOutput, TrajParams, TrajectoryGenerator};
+pub use crate::software::{HopParams, Software};
+use avoidance::AvoidParams;
+use controller::CtrlParams;
+use haptic::HapticParams;
+use laser::driver::DriverParams;
+use trajectory::TrajParams;
 
 /// Base step of the in-process simulation \[s\] (the haptic and LL rate).
 pub const DT_S: f64 = 0.001;
@@ -46,6 +41,12 @@ pub struct FlightParams {
     pub device: DeviceParams,
     pub hand: HandParams,
     pub laser: LaserParams,
+    /// The laser driver (`[laser]` of the host file).
+    pub laser_driver: DriverParams,
+    /// The MAVLink link's loss limit \[s\] (`[autopilot] link_loss_limit_s`).
+    pub mavlink_link_loss_limit_s: f64,
+    /// What lies between the processes: the WiFi hop, the restart delay.
+    pub hop: HopParams,
 }
 
 impl Default for FlightParams {
@@ -63,6 +64,9 @@ impl Default for FlightParams {
             device: DeviceParams::default(),
             hand: HandParams::default(),
             laser: LaserParams::default(),
+            laser_driver: DriverParams::default(),
+            mavlink_link_loss_limit_s: mavlink_link::LinkParams::default().link_loss_limit_s,
+            hop: HopParams::default(),
         }
     }
 }
@@ -135,77 +139,57 @@ impl World {
     }
 }
 
-/// The flight software of both hosts, as the processes run it.
-pub struct Software {
-    pub p: FlightParams,
-    pub geom: ScanGeometry,
-    pub haptic: HapticLoop,
-    pub haptic_out: HapticOutput,
-    pub features: Features,
-    pub features_xy: [[f64; 2]; avoidance::MAX_BEAMS],
-    pub have_scan: bool,
-    pub last_scan_s: f64,
-    pub memory: BlindMemory,
-    pub blind: BlindSpot,
-    pub v_ob: [f64; 3],
-    pub gate_hold: bool,
-    pub gate_yaw: f64,
-    pub d_min_m: f64,
-    pub traj: TrajectoryGenerator,
-    pub traj_out: TrajOutput,
-    pub att: Option<AttitudeTarget>,
-    pub safe_hover: bool,
-}
+impl World {
+    /// The autopilot's vehicle state as the world publishes it (the
+    /// publisher stamps `t_ns` and `seq`).
+    pub fn vehicle_sample(&self) -> ipc_types::VehicleState {
+        let s = &self.vehicle.state;
+        ipc_types::VehicleState {
+            x_m: s.x_m,
+            v_mps: s.v_mps,
+            q_wxyz: s.q_wxyz,
+            omega_radps: s.omega_radps,
+            failsafe: self.autopilot.failsafe_active() as u8,
+            ..ipc_types::VehicleState::default()
+        }
+    }
 
-impl Software {
-    pub fn new(p: FlightParams, x0: [f64; 3], yaw0: f64) -> Self {
-        let haptic = HapticLoop::new(p.haptic, x0);
-        let traj = TrajectoryGenerator::new(p.trajectory, x0, yaw0);
-        let traj_out = traj.output();
-        let haptic_out = HapticOutput {
-            x_r: x0,
-            ..HapticOutput::default()
-        };
-        Software {
-            geom: ScanGeometry::default(),
-            haptic,
-            haptic_out,
-            features: Features::default(),
-            features_xy: [[f64::NAN; 2]; avoidance::MAX_BEAMS],
-            have_scan: false,
-            last_scan_s: 0.0,
-            memory: BlindMemory::default(),
-            blind: BlindSpot::new(),
-            v_ob: [0.0; 3],
-            gate_hold: false,
-            gate_yaw: f64::NAN,
-            d_min_m: f64::INFINITY,
-            traj,
-            traj_out,
-            att: None,
-            safe_hover: false,
-            p,
+    /// The haptic device's state as the emulated device publishes it.
+    pub fn device_sample(&self) -> ipc_types::DeviceState {
+        ipc_types::DeviceState {
+            q_m: self.joystick.q_m,
+            qd_m_mps: self.joystick.qd_m,
+            ..ipc_types::DeviceState::default()
         }
     }
 }
 
-/// One whole in-process flight.
+/// Longest the world waits for the flight software to produce before its
+/// scenario starts anyway \[s\] (the multi-process world waits 60 s for
+/// processes to come up; in process they start in milliseconds).
+pub const STARTUP_WAIT_S: f64 = 5.0;
+
+/// One whole in-process flight: the world and the flight software
+/// ([`Software`]: every service's own step, the supervisor's failsafe and
+/// the injected faults).
 pub struct Flight {
     pub world: World,
     pub sw: Software,
     pub rec: Recorder,
+    /// Software clock when the scenario started (the world was frozen until
+    /// the software produced, as the multi-process world is) \[ns\].
+    pub started_ns: Option<u64>,
 }
 
 impl Flight {
     pub fn new(scenario: Scenario, p: FlightParams) -> Self {
-        let x0 = scenario.vehicle.start_m;
-        let yaw0 = scenario.vehicle.yaw_deg.to_radians();
         let world = World::new(scenario, &p);
-        let sw = Software::new(p, x0, yaw0);
+        let sw = Software::new(p, &world);
         Flight {
             world,
             sw,
             rec: Recorder::default(),
+            started_ns: None,
         }
     }
 
@@ -213,140 +197,91 @@ impl Flight {
     pub fn run(&mut self, mut progress: impl FnMut(f64)) {
         let n = (self.world.scenario.duration_s / DT_S).round() as u64;
         let every = (n / 20).max(1);
-        for k in 0..n {
+        self.rec.rows.reserve(n as usize);
+        while self.world.step < n {
+            let k = self.world.step;
             self.step();
-            if k.is_multiple_of(every) {
+            if k != self.world.step && k.is_multiple_of(every) {
                 progress(k as f64 / n as f64);
             }
         }
         progress(1.0);
     }
 
+    /// The flight's events as `events.json` records them, on the scenario
+    /// clock: each injected fault (`fault-injected`), each supervisor event
+    /// (`failsafe::record`), each restarted process's first cycle
+    /// (`started`).
+    pub fn event_records(&self) -> Vec<failsafe::record::EventRecord> {
+        use crate::software::FlightEvent as F;
+        use failsafe::record::{record, EventRecord};
+        let t0 = self.started_ns.unwrap_or(crate::software::T0_NS);
+        let scenario_s = |t_ns: u64| (t_ns as i64 - t0 as i64) as f64 * 1e-9;
+        self.sw
+            .events
+            .iter()
+            .map(|e| match e {
+                F::Injected { t_ns, fault } => EventRecord {
+                    t_ns: *t_ns,
+                    t_s: scenario_s(*t_ns),
+                    service: fault.target.clone(),
+                    kind: "fault-injected".into(),
+                    detail: format!("{} for {} s ({})", fault.kind, fault.duration_s, fault.at),
+                    ..Default::default()
+                },
+                F::Supervisor(ev) => EventRecord {
+                    t_s: scenario_s(ev.t_ns),
+                    ..record(ev, t0)
+                },
+                F::Started { t_ns, service } => EventRecord {
+                    t_ns: *t_ns,
+                    t_s: scenario_s(*t_ns),
+                    service: ipc_types::SERVICES[*service].name.into(),
+                    kind: "started".into(),
+                    ..Default::default()
+                },
+            })
+            .collect()
+    }
+
     /// One 1 ms step of the whole closed loop.
     pub fn step(&mut self) {
-        let k = self.world.step;
         let t = self.world.t_s();
-        let vs = self.world.vehicle.state;
-        let sw = &mut self.sw;
-
-        // Sensors: the laser scans at 40 Hz.
-        let new_scan = self.world.scan_due();
-        if new_scan {
-            self.world.take_scan();
+        let started = self.started_ns.is_some();
+        if started {
+            self.sw.inject_faults(t);
         }
-
-        // Haptic loop, 1 kHz (ground station).
-        let hin = HapticInput {
-            q_m: self.world.joystick.q_m,
-            qd_m: self.world.joystick.qd_m,
-            x_m: vs.x_m,
-            x_d: sw.traj_out.x_d,
-            feedback_valid: true,
-        };
-        sw.haptic_out = sw.haptic.step(&hin, DT_S);
-
-        // Avoidance, 100 Hz: reproject on each new scan, v_ob for the latest x_d.
-        let yaw = haptop_core::yaw_of(&quat(vs.q_wxyz));
-        if new_scan {
-            if sw.have_scan {
-                sw.memory.update(
-                    &sw.features,
-                    sw.last_scan_s,
-                    t,
-                    vs.x_m,
-                    yaw,
-                    &sw.geom,
-                    &sw.p.avoidance,
-                );
-            }
-            sw.last_scan_s = t;
-            avoidance::project_scan(
-                &self.world.scan_mm,
-                &sw.geom,
-                vs.x_m,
-                vs.q_wxyz,
-                &sw.p.avoidance,
-                &mut sw.features,
-            );
-            sw.have_scan = true;
-            // The obstacle map reaches the haptic loop (next tick).
-            for (dst, src) in sw.features_xy.iter_mut().zip(sw.features.xy_m.iter()) {
-                *dst = *src;
-            }
-            sw.haptic.set_obstacles(&sw.features_xy[..sw.features.n]);
+        self.sw
+            .world_publish(self.world.device_sample(), self.world.vehicle_sample());
+        if let Some((q, thrust)) = self.sw.step(t) {
+            self.world.set_attitude_target(q, thrust);
         }
-        if k.is_multiple_of(AVOIDANCE_EVERY) && sw.have_scan {
-            let vo = avoidance::v_ob_with_memory(
-                &sw.features,
-                &sw.memory,
-                sw.traj_out.x_d,
-                &sw.p.avoidance,
-            );
-            sw.v_ob = vo.v_ob;
-            sw.d_min_m = vo.d_min_m;
-            // The operator's own commanded displacement, x_r − x̂_r: avoidance's
-            // offset of x_d from x̂_r is not a command to fly anywhere.
-            let gate = sw.blind.step_mode(
-                sw.haptic_out.x_r,
-                sw.traj_out.xr_hat,
-                yaw,
-                BlindSpot::fine_positioning(
-                    sw.haptic_out.in_sphere,
-                    sw.haptic_out.xd_r,
-                    &sw.p.avoidance,
-                ),
-                &sw.p.avoidance,
-            );
-            sw.gate_hold = gate.hold_translation;
-            sw.gate_yaw = gate.yaw_target_rad;
+        if !started
+            && (self.sw.producing()
+                || (self.sw.now_ns - crate::software::T0_NS) as f64 * 1e-9 >= STARTUP_WAIT_S)
+        {
+            self.started_ns = Some(self.sw.now_ns);
         }
-
-        // Trajectory generator, 200 Hz.
-        if k.is_multiple_of(TRAJECTORY_EVERY) {
-            let tin = TrajInput {
-                x_r: sw.haptic_out.x_r,
-                xd_r: sw.haptic_out.xd_r,
-                v_ob: sw.v_ob,
-                hold_translation: sw.gate_hold,
-                yaw_target_rad: sw.gate_yaw,
-                safe_hover: sw.safe_hover,
-                x_vehicle: vs.x_m,
-            };
-            sw.traj_out = sw.traj.step(&tin, TRAJECTORY_EVERY as f64 * DT_S);
+        if self.started_ns.is_some() {
+            let row = Row::capture(t, &self.world, &self.sw);
+            self.rec.push(row);
+            let force = self.sw.device_force_n();
+            self.world.advance(force);
         }
-
-        // Position controller, 200 Hz -> the autopilot.
-        if k.is_multiple_of(CONTROLLER_EVERY) {
-            let cin = CtrlInput {
-                x_m: vs.x_m,
-                v_mps: vs.v_mps,
-                x_d_m: sw.traj_out.x_d,
-                v_d_mps: sw.traj_out.v_d,
-                a_d_mps2: sw.traj_out.a_d,
-                yaw_d_rad: sw.traj_out.yaw_d_rad,
-            };
-            let att = controller::step(&sw.p.controller, &cin);
-            self.world.set_attitude_target(att.q_d_wxyz, att.thrust_n);
-            sw.att = Some(att);
-        }
-
-        // Record this instant, then let the world move on.
-        let row = Row::capture(t, &self.world, sw);
-        self.rec.push(row);
-        let force = sw.haptic_out.force_n;
-        self.world.advance(force);
+        self.sw.now_ns += crate::software::MS_NS;
     }
 }
 
 pub use haptop_core::quat_wxyz as quat;
 
 impl Row {
-    /// This instant of the in-process flight.
+    /// This instant of the in-process flight: the world's truth and the
+    /// newest published samples.
     pub fn capture(t_s: f64, w: &World, sw: &Software) -> Row {
         let s = &w.vehicle.state;
         let q = quat(s.q_wxyz);
         let eta = q * nalgebra::Vector3::z();
-        let eta_err_deg = match &sw.att {
+        let eta_err_deg = match &sw.v.command.latest {
             Some(a) => {
                 let ed = haptop_core::v3(a.eta_d);
                 eta.dot(&ed).clamp(-1.0, 1.0).acos().to_degrees()
@@ -354,20 +289,21 @@ impl Row {
             None => 0.0,
         };
         let h = &sw.haptic_out;
-        let o = &sw.traj_out;
+        let o = sw.v.setpoint.latest.unwrap_or_default();
+        let ob = sw.v.obstacle.latest.unwrap_or_default();
         Row {
             t_s,
             x: s.x_m,
             v: s.v_mps,
             yaw: haptop_core::yaw_of(&q),
-            x_d: o.x_d,
-            v_d: o.v_d,
-            a_d: o.a_d,
+            x_d: o.x_d_m,
+            v_d: o.v_d_mps,
+            a_d: o.a_d_mps2,
             yaw_d: o.yaw_d_rad,
             x_r: h.x_r,
             xd_r: h.xd_r,
-            v_ob_hat: o.v_ob_hat,
-            v_ob: sw.v_ob,
+            v_ob_hat: o.v_ob_hat_mps,
+            v_ob: ob.v_ob_mps,
             eta_err_deg,
             f_ob: h.f_ob_n,
             f_err: h.f_err_n,
@@ -375,9 +311,9 @@ impl Row {
             force: h.force_n,
             q_m: w.joystick.q_m,
             clearance_m: w.scenario.world.clearance_m([s.x_m[0], s.x_m[1]], t_s),
-            sp_clearance_m: w.scenario.world.clearance_m([o.x_d[0], o.x_d[1]], t_s),
-            mode: if sw.safe_hover { 2 } else { 1 },
-            hold: sw.gate_hold as u8,
+            sp_clearance_m: w.scenario.world.clearance_m([o.x_d_m[0], o.x_d_m[1]], t_s),
+            mode: sw.mode() as u8,
+            hold: ob.hold_translation,
         }
     }
 }

@@ -4,6 +4,7 @@
 //! and the flight reports shared by both flight modes.
 
 pub mod autopilot;
+pub mod faults;
 pub mod flight;
 pub mod hokuyo;
 pub mod joystick;
@@ -12,6 +13,7 @@ pub mod mav_autopilot;
 pub mod plot;
 pub mod report;
 pub mod scenario;
+pub mod software;
 pub mod vehicle;
 pub mod world;
 
@@ -36,6 +38,21 @@ pub fn fly_in_process(
     let cp = check_params(&p);
     let mut f = flight::Flight::new(s, p);
     f.run(progress);
-    let summary = Summary::compute(&f.world.scenario, "in-process", &f.rec.rows, &cp);
+    let events = f.event_records();
+    let summary =
+        Summary::compute_with_events(&f.world.scenario, "in-process", &f.rec.rows, &cp, &events);
     (summary, f)
+}
+
+/// Writes what an in-process flight leaves behind: summary.json,
+/// timeseries.csv, plot.svg and events.json.
+pub fn write_in_process_outputs(
+    dir: &std::path::Path,
+    f: &flight::Flight,
+    summary: &Summary,
+    cp: &CheckParams,
+) -> std::io::Result<()> {
+    report::write_outputs(dir, &f.world.scenario, summary, &f.rec.rows, cp)?;
+    let json = serde_json::to_string_pretty(&f.event_records()).map_err(std::io::Error::other)?;
+    std::fs::write(dir.join("events.json"), json + "\n")
 }

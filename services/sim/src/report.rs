@@ -81,6 +81,9 @@ pub struct Summary {
     pub collision: bool,
     pub max_tracking_error_m: f64,
     pub checks: Vec<Check>,
+    /// What became of each injected fault (`[[faults]]`).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub faults: Vec<crate::faults::FaultOutcome>,
     pub pass: bool,
 }
 
@@ -143,8 +146,23 @@ pub struct CheckParams {
 }
 
 impl Summary {
-    /// Computes the summary and the scenario's checks from a recording.
+    /// Computes the summary and the scenario's checks from a recording
+    /// without supervisor events (a scenario with faults then fails their
+    /// checks: see [`Summary::compute_with_events`]).
     pub fn compute(s: &Scenario, mode: &str, rows: &[Row], cp: &CheckParams) -> Summary {
+        Self::compute_with_events(s, mode, rows, cp, &[])
+    }
+
+    /// Computes the summary, the scenario's checks and each injected
+    /// fault's checks (`crate::faults`) from a recording and the flight's
+    /// events (`t_s` on the scenario clock).
+    pub fn compute_with_events(
+        s: &Scenario,
+        mode: &str,
+        rows: &[Row],
+        cp: &CheckParams,
+        events: &[failsafe::record::EventRecord],
+    ) -> Summary {
         let mut min_c = f64::INFINITY;
         let mut min_sc = f64::INFINITY;
         let mut max_te: f64 = 0.0;
@@ -198,6 +216,8 @@ impl Summary {
             }
             _ => {}
         }
+        let faults = crate::faults::outcomes(&s.faults, rows, events);
+        c.out.extend(crate::faults::checks(&s.faults, &faults));
         let pass = !collision && c.out.iter().all(|k| k.pass);
         Summary {
             scenario: s.name.clone(),
@@ -208,6 +228,7 @@ impl Summary {
             collision,
             max_tracking_error_m: r6(max_te),
             checks: c.out,
+            faults,
             pass,
         }
     }

@@ -33,6 +33,8 @@
 //!   previous one means the machine froze; the frozen time is not counted
 //!   against any stream (the VM freezes every process for 10–100 ms at times).
 
+pub mod record;
+
 use ipc_types::contract::{limits, Contract, Criticality, CONTRACTS};
 use ipc_types::{fault, Mode};
 
