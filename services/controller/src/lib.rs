@@ -22,7 +22,12 @@
 //! `tilt_max_deg` around `e3` by shrinking the horizontal part of `γ` (altitude
 //! has priority), and `T ≤ thrust_max_n`.
 //!
-//! Everything here is pure: no I/O, no clock, no heap allocation in [`step`].
+//! The service's whole cycle, with its input ages, fallbacks (hold, level
+//! hover) and fault bits, is [`CtrlState::step`] (module `service`): what the
+//! `haptop-controller` process and the in-process flight both run.
+//!
+//! Everything here is pure: no I/O, no clock, no heap allocation in [`step`]
+//! and [`CtrlState::step`].
 
 use haptop_config_schema as cs;
 use haptop_core::{a3, finite3, sat3, v3, UnitQuaternion, Vector3, G_MPS2};
@@ -474,6 +479,9 @@ impl Controller {
         out
     }
 }
+
+mod service;
+pub use service::{AutopilotLink, CtrlInputs, CtrlOutputs, CtrlState, Hold};
 
 #[cfg(test)]
 mod tests;

@@ -1,25 +1,18 @@
 //! `haptop-controller`: the position controller (24)(18) as its own process.
 //!
 //! Every 5 ms (200 Hz, `ipc_types::SERVICES`): polls the trajectory setpoint
-//! (x_d, ẋ_d, ẍ_d, yaw of (6)) and the vehicle state, checks each against its
-//! age limit and for plausibility, runs [`controller::Controller::step`]
-//! (eq. (24), (18)/(19)) and publishes the `AttitudeCommand` (the content of
-//! MAVLink SET_ATTITUDE_TARGET).
+//! and the vehicle state, hands the newest of each with its age to
+//! [`controller::CtrlState::step`] and publishes the `AttitudeCommand` it
+//! returns (the content of MAVLink SET_ATTITUDE_TARGET). The step takes every
+//! decision: the age limits (declared in ipc-types), plausibility,
+//! the fallbacks of the failure table and the fault bits; this shell only
+//! moves samples and bytes, and counts the step's faults in the health
+//! sample.
 //!
-//! Faults (DESIGN.md failure table):
-//! - trajectory setpoint stale (> [`TRAJECTORY_MAX_AGE_NS`]) or implausible:
-//!   hold the last good x_d (and yaw) with zero velocity and acceleration;
-//!   `holding = 1`. Before any setpoint arrived, hold the vehicle's position.
-//! - vehicle state stale (> [`VEHICLE_MAX_AGE_NS`]) or implausible: a
-//!   level-hover attitude target (η_d = e3, T = m g, last yaw); `holding = 1`.
-//!
-//! Each is counted in the health sample (`fault::TRAJECTORY_STALE`,
-//! `VEHICLE_STALE`, `INPUT_IMPLAUSIBLE`).
-//!
-//! Provenance (docs/latency.md): each `AttitudeCommand` carries the
-//! `scan_t_ns` of the setpoint it was computed from (of the held one while
-//! the setpoint is stale; 0 before any), so that the world can measure the
-//! scan → SET_ATTITUDE_TARGET latency as `written_ns − scan_t_ns`.
+//! Provenance (docs/latency.md): the command carries the `scan_t_ns` the step
+//! gives it, and `written_ns` stamped here after the serial write, so that
+//! the world can measure the scan → SET_ATTITUDE_TARGET latency as
+//! `written_ns − scan_t_ns`.
 //!
 //! # Parameters (`--config FILE`, `--print-config`)
 //!
@@ -39,10 +32,10 @@
 //! write, with `written_ns` = CLOCK_MONOTONIC right after the port took the
 //! whole frame (0 when it did not). Frames are
 //! signed with the key in FILE (refused when group/world readable).
-//! Link loss (no valid state for longer than `link_loss_limit_s`, 0.1 s) is
-//! `fault::DEVICE_STALE | VEHICLE_STALE` in the health sample, and the
-//! controller stops sending targets (the autopilot's offboard-loss failsafe
-//! then holds a level hover). `--mavlink` uses the host file's `[autopilot]
+//! Link loss (no valid state for longer than `link_loss_limit_s`, 0.1 s,
+//! detected by [`mavlink_link::Link::link_lost`]) goes to the step as
+//! [`controller::AutopilotLink`]; the step's answer (fault bits, no target to
+//! send) is carried out here. `--mavlink` uses the host file's `[autopilot]
 //! device_path`. Without `--mavlink`/`--autopilot`: iceoryx2 only. With
 //! `--config`, the signing key (`[keys]`) is required; without, frames are
 //! signed only with `--mavlink-key`.
@@ -51,11 +44,12 @@
 //! `sim::vehicle::VehicleParams::flybox().ctrl_params()`) until the host
 //! file (`--config`) provides the real vehicle's.
 
-use controller::{AttitudeTarget, Controller, CtrlInput, CtrlParams};
+use controller::{AutopilotLink, CtrlInputs, CtrlParams, CtrlState};
 use haptop_config_schema::Schema;
-use haptop_runtime::{checks, CycleResult, IpcNode, Pub, ServiceShell, Sub, WakeListener};
+use haptop_runtime::ipc::step_clock_ns;
+use haptop_runtime::{CycleResult, IpcNode, Pub, ServiceShell, Sub, WakeListener};
 use ipc_types::{
-    fault, AttitudeCommand, TrajectorySetpoint, VehicleState, DEFAULT_VEHICLE_PREFIX,
+    Aged, AttitudeCommand, TrajectorySetpoint, VehicleState, DEFAULT_VEHICLE_PREFIX,
     TRAJECTORY_MODE_CHANGED,
 };
 use mavlink_link::port::{exchange, PortParams, SerialLink};
@@ -64,28 +58,14 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
-/// Age limit of the trajectory setpoint \[ns\]: 10 periods of its 200 Hz
-/// producer (DESIGN.md: setpoint 50 ms).
-pub const TRAJECTORY_MAX_AGE_NS: u64 = 50_000_000;
-/// Age limit of the vehicle state \[ns\]: 4 periods of a 200 Hz producer (the
-/// sim publishes at 1 kHz).
-pub const VEHICLE_MAX_AGE_NS: u64 = 20_000_000;
-
-/// The reference held while the trajectory is stale.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Hold {
-    x_d_m: [f64; 3],
-    yaw_d_rad: f64,
-    /// `scan_t_ns` of the setpoint held (0: the vehicle's own position).
-    scan_t_ns: u64,
-}
-
 /// The MAVLink side: the serial port, the companion link and the
 /// `VehicleState` it feeds to the other services.
 pub struct Mav {
     port: SerialLink,
     link: Link,
     state_out: Pub<VehicleState>,
+    /// The newest state the link delivered, as the step's vehicle input.
+    latest: Option<VehicleState>,
     last_seq: u64,
     sent: u64,
 }
@@ -105,34 +85,36 @@ impl Mav {
             port,
             link: Link::new(link, key, base)?,
             state_out: Pub::new(node).map_err(|e| e.to_string())?,
+            latest: None,
             last_seq: 0,
             sent: 0,
         })
     }
 
-    /// Exchanges bytes; publishes a new state. Returns the latest state
-    /// unless the link is lost.
-    fn receive(&mut self, now_ns: u64) -> Option<VehicleState> {
+    /// Exchanges bytes; a new state becomes [`Mav::latest`] and is
+    /// published for the other services. Returns what the step is told of
+    /// the link (lost: `link_loss_limit_s` without a valid state).
+    fn receive(&mut self, now_ns: u64) -> AutopilotLink {
         exchange(&mut self.port, &mut self.link, now_ns, Instant::now());
         if self.link.link_lost(now_ns) {
-            return None;
+            return AutopilotLink { lost: true };
         }
-        let s = self.link.state()?;
-        let vs = VehicleState {
-            t_ns: s.t_ns.max(1),
-            x_m: s.x_m,
-            v_mps: s.v_mps,
-            q_wxyz: s.q_wxyz,
-            omega_radps: s.omega_radps,
-            failsafe: s.failsafe as u8,
-            ..VehicleState::zeroed()
-        };
-        if s.seq != self.last_seq {
+        if let Some(s) = self.link.state().filter(|s| s.seq != self.last_seq) {
             self.last_seq = s.seq;
+            let vs = VehicleState {
+                t_ns: s.t_ns.max(1),
+                x_m: s.x_m,
+                v_mps: s.v_mps,
+                q_wxyz: s.q_wxyz,
+                omega_radps: s.omega_radps,
+                failsafe: s.failsafe as u8,
+                ..VehicleState::zeroed()
+            };
+            self.latest = Some(vs);
             let mut out = vs;
             let _ = self.state_out.publish_stamped(&mut out);
         }
-        Some(vs)
+        AutopilotLink { lost: false }
     }
 
     /// Queues and writes the SET_ATTITUDE_TARGET. Returns CLOCK_MONOTONIC
@@ -167,8 +149,7 @@ pub struct ControllerShell {
     vehicle: Sub<VehicleState>,
     mav: Option<Mav>,
     out: Pub<AttitudeCommand>,
-    ctrl: Controller,
-    last_good: Option<Hold>,
+    state: CtrlState,
     cmd: AttitudeCommand,
 }
 
@@ -180,8 +161,7 @@ impl ControllerShell {
             mode_event: WakeListener::or_warn(node, &TRAJECTORY_MODE_CHANGED, "controller"),
             vehicle: Sub::new(node).map_err(|e| e.to_string())?,
             out: Pub::new(node).map_err(|e| e.to_string())?,
-            ctrl: Controller::new(params, 0.0)?,
-            last_good: None,
+            state: CtrlState::new(params)?,
             cmd: AttitudeCommand::zeroed(),
             mav: None,
         })
@@ -206,125 +186,35 @@ impl ControllerShell {
 }
 
 impl ServiceShell for ControllerShell {
-    /// Eq. (24), (18)/(19) on the freshest plausible inputs, with the
-    /// failure table's fallbacks (see the crate doc). No allocation of its own.
+    /// Polls, runs [`CtrlState::step`] on the newest samples with their ages
+    /// at the step clock, sends its target over MAVLink (when it gives one),
+    /// publishes its command. No allocation of its own.
     fn cycle(&mut self, now_ns: u64) -> CycleResult {
         let _ = self.setpoint.poll();
-        let mut faults = 0u32;
-        let link_vs = match self.mav.as_mut() {
+        let clock = step_clock_ns(now_ns);
+        let (vehicle, autopilot) = match self.mav.as_mut() {
             Some(m) => {
-                let v = m.receive(now_ns);
-                if v.is_none() {
-                    faults |= fault::DEVICE_STALE;
-                }
-                Some(v)
+                let link = m.receive(now_ns);
+                (Aged::at(m.latest.as_ref(), clock), Some(link))
             }
             None => {
                 let _ = self.vehicle.poll();
-                None
+                (self.vehicle.aged(now_ns), None)
             }
         };
-
-        let sp = match self.setpoint.fresh(now_ns, TRAJECTORY_MAX_AGE_NS) {
-            Some(s) if checks::trajectory_setpoint_ok(s) => Some(*s),
-            Some(_) => {
-                faults |= fault::INPUT_IMPLAUSIBLE;
-                None
-            }
-            None => {
-                faults |= fault::TRAJECTORY_STALE;
-                None
-            }
+        let inputs = CtrlInputs {
+            setpoint: self.setpoint.aged(now_ns),
+            vehicle,
+            autopilot,
         };
-        let fresh = match &link_vs {
-            Some(v) => v
-                .as_ref()
-                .filter(|v| now_ns.saturating_sub(v.t_ns) <= VEHICLE_MAX_AGE_NS),
-            None => self.vehicle.fresh(now_ns, VEHICLE_MAX_AGE_NS),
-        };
-        let vs = match fresh {
-            Some(v) if checks::vehicle_state_ok(v) => Some(*v),
-            Some(_) => {
-                faults |= fault::INPUT_IMPLAUSIBLE;
-                None
-            }
-            None => {
-                faults |= fault::VEHICLE_STALE;
-                None
-            }
-        };
-        if let Some(s) = &sp {
-            self.last_good = Some(Hold {
-                x_d_m: s.x_d_m,
-                yaw_d_rad: s.yaw_d_rad,
-                scan_t_ns: s.scan_t_ns,
-            });
-        }
-
-        let (target, holding) = match vs {
-            None => {
-                let yaw = self.last_good.map(|h| h.yaw_d_rad).unwrap_or(0.0);
-                (AttitudeTarget::level_hover(&self.ctrl.params, yaw), true)
-            }
-            Some(v) => {
-                let inp = match &sp {
-                    Some(s) => CtrlInput {
-                        x_m: v.x_m,
-                        v_mps: v.v_mps,
-                        x_d_m: s.x_d_m,
-                        v_d_mps: s.v_d_mps,
-                        a_d_mps2: s.a_d_mps2,
-                        yaw_d_rad: s.yaw_d_rad,
-                    },
-                    None => {
-                        // hold the last x_d with zero velocity; before any
-                        // setpoint, hold where the vehicle is
-                        let h = *self.last_good.get_or_insert(Hold {
-                            x_d_m: v.x_m,
-                            yaw_d_rad: haptop_core::yaw_of_wxyz(v.q_wxyz),
-                            scan_t_ns: 0,
-                        });
-                        CtrlInput {
-                            x_m: v.x_m,
-                            v_mps: v.v_mps,
-                            x_d_m: h.x_d_m,
-                            v_d_mps: [0.0; 3],
-                            a_d_mps2: [0.0; 3],
-                            yaw_d_rad: h.yaw_d_rad,
-                        }
-                    }
-                };
-                (self.ctrl.step(&inp), sp.is_none())
-            }
-        };
-        if target.input_fault {
-            faults |= fault::INPUT_IMPLAUSIBLE;
-        }
-        // provenance: the setpoint used (or held); level hover uses none
-        let scan_t_ns = match (&vs, &sp) {
-            (None, _) => 0,
-            (Some(_), Some(s)) => s.scan_t_ns,
-            (Some(_), None) => self.last_good.map(|h| h.scan_t_ns).unwrap_or(0),
-        };
-        self.cmd = AttitudeCommand {
-            scan_t_ns,
-            q_d_wxyz: target.q_d_wxyz,
-            eta_d: target.eta_d,
-            gamma_mps2: target.gamma_mps2,
-            thrust_n: target.thrust_n,
-            thrust_norm: target.thrust_norm,
-            holding: holding as u8,
-            ..AttitudeCommand::zeroed()
-        };
-        if let Some(m) = self.mav.as_mut() {
-            // Link lost: send nothing; the autopilot's failsafe holds.
-            if faults & fault::DEVICE_STALE == 0 {
-                self.cmd.written_ns = m.send(now_ns, target.q_d_wxyz, target.thrust_norm);
-            }
+        let out = self.state.step(&inputs, clock);
+        self.cmd = out.command;
+        if let (Some(m), Some(t)) = (self.mav.as_mut(), out.target) {
+            self.cmd.written_ns = m.send(now_ns, t.q_d_wxyz, t.thrust_norm);
         }
         // published after the serial write, so that it carries written_ns
         let _ = self.out.publish(&mut self.cmd);
-        CycleResult::faults(faults)
+        CycleResult::faults(out.faults)
     }
 
     fn wake_fd(&self) -> Option<i32> {
@@ -556,8 +446,10 @@ fn main() -> ExitCode {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use controller::{AttitudeTarget, CtrlInput};
     use haptop_core::alloc_count::{count_allocations, CountingAllocator};
     use haptop_runtime::{now_ns, open_node, remove_all_resources};
+    use ipc_types::fault;
 
     #[global_allocator]
     static ALLOC: CountingAllocator = CountingAllocator;
@@ -640,27 +532,77 @@ mod tests {
         *r.cmd.latest().expect("cmd")
     }
 
+    /// What a `CtrlState` of its own gives for the same samples at `now`.
+    fn stepped(
+        st: &mut CtrlState,
+        sp: &TrajectorySetpoint,
+        vs: &VehicleState,
+        now: u64,
+    ) -> controller::CtrlOutputs {
+        let inp = CtrlInputs {
+            setpoint: Aged::at(Some(sp), now),
+            vehicle: Aged::at(Some(vs), now),
+            autopilot: None,
+        };
+        st.step(&inp, now)
+    }
+
+    fn assert_same(c: &AttitudeCommand, want: &AttitudeCommand) {
+        // t_ns and seq are the publisher's; nothing written without a port
+        let strip = |c: &AttitudeCommand| AttitudeCommand {
+            t_ns: 0,
+            seq: 0,
+            ..*c
+        };
+        assert_eq!(strip(c), *want);
+        assert_ne!((c.t_ns, c.seq), (0, 0));
+    }
+
+    /// The plumbing (the policy itself is `controller::CtrlState`'s, tested
+    /// there): the shell hands the step the newest samples it holds with
+    /// their ages, publishes the step's command and returns its fault bits.
     #[test]
-    fn fresh_inputs_run_eq_24_unchanged() {
-        let mut r = rig("fresh");
+    fn the_shell_publishes_the_steps_command_for_the_samples_it_holds() {
+        let mut r = rig("plumb");
+        let mut st = CtrlState::new(CtrlParams::default()).expect("state");
         let now = now_ns();
         let x = [0.0, 0.0, -1.0];
-        let x_d = [1.0, 0.5, -1.2];
-        r.vs.publish_stamped(&mut vehicle(x, now - 2_000_000))
-            .expect("pub");
-        r.sp.publish_stamped(&mut setpoint(x_d, [0.2, 0.0, 0.0], now - 3_000_000))
-            .expect("pub");
+        let mut vs = vehicle(x, now - 2_000_000);
+        let mut sp = TrajectorySetpoint {
+            scan_t_ns: now - 30_000_000,
+            ..setpoint([1.0, 0.5, -1.2], [0.2, 0.0, 0.0], now - 3_000_000)
+        };
+        r.vs.publish_stamped(&mut vs).expect("pub");
+        r.sp.publish_stamped(&mut sp).expect("pub");
         let res = r.shell.cycle(now);
-        assert_eq!(res.fault_bits, 0);
+        let want = stepped(&mut st, &sp, &vs, now);
+        assert_eq!((res.fault_bits, want.faults), (0, 0));
         let c = received(&mut r);
-        let e = expected(x, x_d, [0.2, 0.0, 0.0], [0.1, 0.0, 0.0], 0.3);
-        assert_eq!(c.holding, 0);
-        assert_eq!(c.q_d_wxyz, e.q_d_wxyz);
-        assert_eq!(c.thrust_n, e.thrust_n);
-        assert_eq!(c.eta_d, e.eta_d);
-        // x_d is 1 m north of x: the thrust tilts north (η_d = γ/|γ| with
-        // γ_x = sat(k_p x̃) < 0: the body z axis leans south-down)
-        assert!(c.eta_d[0] < -0.1, "{:?}", c.eta_d);
+        assert_same(&c, &want.command);
+        assert_eq!((c.holding, c.scan_t_ns), (0, sp.scan_t_ns));
+        assert_eq!(r.shell.last_command(), &c);
+        // 60 ms later the same setpoint is still the newest held: the shell
+        // passes its age, the step holds
+        let later = now + 60_000_000;
+        let mut vs = vehicle(x, later - 1_000_000);
+        r.vs.publish_stamped(&mut vs).expect("pub");
+        let res = r.shell.cycle(later);
+        let want = stepped(&mut st, &sp, &vs, later);
+        assert_eq!(res.fault_bits, fault::TRAJECTORY_STALE);
+        assert_eq!(want.faults, res.fault_bits);
+        let c = received(&mut r);
+        assert_same(&c, &want.command);
+        assert_eq!(c.holding, 1);
+        // an implausible state over IPC
+        let mut vs = vehicle([f64::NAN, 0.0, -1.0], later);
+        r.vs.publish_stamped(&mut vs).expect("pub");
+        r.sp.publish_stamped(&mut sp).expect("pub");
+        let res = r.shell.cycle(later);
+        let want = stepped(&mut st, &sp, &vs, later);
+        assert_eq!(res.fault_bits, want.faults);
+        assert_ne!(res.fault_bits & fault::INPUT_IMPLAUSIBLE, 0);
+        assert_same(&received(&mut r), &want.command);
+        assert_eq!(r.shell.published(), 3);
     }
 
     /// Issue 5 (the hold within 10 cm): a setpoint with a new mode (the
@@ -730,147 +672,6 @@ mod tests {
             c.t_ns,
             tick.deadline_ns
         );
-    }
-
-    #[test]
-    fn stale_trajectory_holds_the_last_x_d_at_zero_velocity() {
-        let mut r = rig("staletraj");
-        let now = now_ns();
-        let x = [0.0, 0.0, -1.0];
-        let x_d = [0.4, 0.0, -1.0];
-        r.vs.publish_stamped(&mut vehicle(x, now)).expect("pub");
-        r.sp.publish_stamped(&mut setpoint(x_d, [1.0, 0.0, 0.0], now))
-            .expect("pub");
-        assert_eq!(r.shell.cycle(now).fault_bits, 0);
-        let _ = received(&mut r);
-        // 60 ms later nothing new from the trajectory: its last sample is
-        // older than 50 ms and must not be used as fresh
-        let later = now + 60_000_000;
-        r.vs.publish_stamped(&mut vehicle(x, later - 1_000_000))
-            .expect("pub");
-        let res = r.shell.cycle(later);
-        assert_eq!(res.fault_bits, fault::TRAJECTORY_STALE);
-        let c = received(&mut r);
-        assert_eq!(c.holding, 1);
-        // the last x_d held, its 1 m/s and its acceleration dropped
-        let e = expected(x, x_d, [0.0; 3], [0.0; 3], 0.3);
-        assert_eq!(c.q_d_wxyz, e.q_d_wxyz);
-        assert_eq!(c.thrust_n, e.thrust_n);
-        assert_ne!(
-            c.q_d_wxyz,
-            expected(x, x_d, [1.0, 0.0, 0.0], [0.1, 0.0, 0.0], 0.3).q_d_wxyz
-        );
-    }
-
-    #[test]
-    fn nan_setpoint_is_implausible_and_held_like_a_stale_one() {
-        let mut r = rig("nantraj");
-        let now = now_ns();
-        let x = [0.0, 0.0, -1.0];
-        let good = [0.3, -0.2, -1.0];
-        r.vs.publish_stamped(&mut vehicle(x, now)).expect("pub");
-        r.sp.publish_stamped(&mut setpoint(good, [0.0; 3], now))
-            .expect("pub");
-        r.shell.cycle(now);
-        let _ = received(&mut r);
-        let t = now + 5_000_000;
-        r.vs.publish_stamped(&mut vehicle(x, t)).expect("pub");
-        r.sp.publish_stamped(&mut setpoint([f64::NAN, 0.0, -1.0], [0.0; 3], t))
-            .expect("pub");
-        let res = r.shell.cycle(t);
-        assert_eq!(res.fault_bits, fault::INPUT_IMPLAUSIBLE);
-        let c = received(&mut r);
-        assert_eq!(c.holding, 1);
-        let e = expected(x, good, [0.0; 3], [0.0; 3], 0.3);
-        assert_eq!(c.q_d_wxyz, e.q_d_wxyz);
-        assert!(c.q_d_wxyz.iter().all(|v| v.is_finite()) && c.thrust_n.is_finite());
-    }
-
-    #[test]
-    fn stale_or_nan_vehicle_state_gives_level_hover() {
-        let mut r = rig("stalevs");
-        let now = now_ns();
-        let m_g = CtrlParams::default().mass_kg * haptop_core::G_MPS2;
-        // never any vehicle state
-        r.sp.publish_stamped(&mut setpoint([5.0, 0.0, -1.0], [0.0; 3], now))
-            .expect("pub");
-        assert_eq!(r.shell.cycle(now).fault_bits, fault::VEHICLE_STALE);
-        let c = received(&mut r);
-        assert_eq!((c.holding, c.eta_d), (1, [0.0, 0.0, 1.0]));
-        assert!((c.thrust_n - m_g).abs() < 1e-9);
-        // yaw kept from the last setpoint
-        assert!((haptop_core::yaw_of_wxyz(c.q_d_wxyz) - 0.3).abs() < 1e-9);
-        // a vehicle state 30 ms old (limit 20 ms)
-        let t = now + 5_000_000;
-        r.vs.publish_stamped(&mut vehicle([0.0, 0.0, -1.0], t - 30_000_000))
-            .expect("pub");
-        r.sp.publish_stamped(&mut setpoint([5.0, 0.0, -1.0], [0.0; 3], t))
-            .expect("pub");
-        assert_eq!(r.shell.cycle(t).fault_bits, fault::VEHICLE_STALE);
-        assert_eq!(received(&mut r).eta_d, [0.0, 0.0, 1.0]);
-        // NaN position
-        let t = t + 5_000_000;
-        r.vs.publish_stamped(&mut vehicle([f64::NAN, 0.0, -1.0], t))
-            .expect("pub");
-        r.sp.publish_stamped(&mut setpoint([5.0, 0.0, -1.0], [0.0; 3], t))
-            .expect("pub");
-        assert_eq!(r.shell.cycle(t).fault_bits, fault::INPUT_IMPLAUSIBLE);
-        let c = received(&mut r);
-        assert_eq!((c.holding, c.eta_d), (1, [0.0, 0.0, 1.0]));
-    }
-
-    #[test]
-    fn before_any_setpoint_the_vehicle_holds_where_it_is() {
-        let mut r = rig("nosp");
-        let now = now_ns();
-        let x = [2.0, -1.0, -1.0];
-        r.vs.publish_stamped(&mut vehicle(x, now)).expect("pub");
-        assert_eq!(r.shell.cycle(now).fault_bits, fault::TRAJECTORY_STALE);
-        let c = received(&mut r);
-        assert_eq!(c.holding, 1);
-        // x_d = x, no error: exactly the hover thrust, level
-        let e = expected(x, x, [0.0; 3], [0.0; 3], 0.0);
-        assert_eq!(c.q_d_wxyz, e.q_d_wxyz);
-        assert!((c.eta_d[2] - 1.0).abs() < 1e-12);
-    }
-
-    #[test]
-    fn the_command_carries_the_scan_stamp_of_the_setpoint_it_used() {
-        let mut r = rig("provenance");
-        let now = now_ns();
-        let x = [0.0, 0.0, -1.0];
-        let scan = now - 40_000_000;
-        r.vs.publish_stamped(&mut vehicle(x, now)).expect("pub");
-        r.sp.publish_stamped(&mut TrajectorySetpoint {
-            scan_t_ns: scan,
-            ..setpoint([0.2, 0.0, -1.0], [0.0; 3], now)
-        })
-        .expect("pub");
-        r.shell.cycle(now);
-        let c = received(&mut r);
-        // no serial port (iceoryx2 only): never written
-        assert_eq!((c.scan_t_ns, c.written_ns), (scan, 0));
-        assert_eq!(r.shell.last_command().scan_t_ns, scan);
-        // the setpoint goes stale: the held x_d's stamp
-        let later = now + TRAJECTORY_MAX_AGE_NS + 10_000_000;
-        r.vs.publish_stamped(&mut vehicle(x, later)).expect("pub");
-        assert_eq!(r.shell.cycle(later).fault_bits, fault::TRAJECTORY_STALE);
-        let c = received(&mut r);
-        assert_eq!((c.holding, c.scan_t_ns), (1, scan));
-        // vehicle state stale: level hover, computed from no setpoint
-        let later = later + VEHICLE_MAX_AGE_NS + 5_000_000;
-        r.sp.publish_stamped(&mut TrajectorySetpoint {
-            scan_t_ns: scan + 25_000_000,
-            ..setpoint([0.2, 0.0, -1.0], [0.0; 3], later)
-        })
-        .expect("pub");
-        assert_eq!(r.shell.cycle(later).fault_bits, fault::VEHICLE_STALE);
-        assert_eq!(received(&mut r).scan_t_ns, 0);
-        // before any setpoint, holding the vehicle's own position: none
-        let mut r = rig("provenance0");
-        r.vs.publish_stamped(&mut vehicle(x, now)).expect("pub");
-        r.shell.cycle(now);
-        assert_eq!(received(&mut r).scan_t_ns, 0);
     }
 
     #[test]
