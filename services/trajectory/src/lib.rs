@@ -16,8 +16,19 @@
 //! asks for.
 //!
 //! Everything here is pure: no I/O, no clock, no allocation in
-//! [`TrajectoryGenerator::step`]. The in-process simulator and the process shell
-//! call the same function.
+//! [`TrajectoryGenerator::step`] or [`TrajState::step`].
+//!
+//! The service's whole cycle is [`TrajState::step`] (module [`cycle`]): the
+//! generator on the freshest plausible inputs, their age limits, the hold and
+//! safe-hover fallbacks, the start and the restore after a restart, the fault
+//! bits and the published `TrajectorySetpoint`. The process shell
+//! (`src/main.rs`) and the in-process simulator call that one step.
+
+pub mod cycle;
+pub use cycle::{
+    traj_output_of, Cycle, TrajInputs, TrajState, TrajStepOut, FALLBACK_SAFE_HOVER_NS, MIN_STEP_NS,
+    PERIOD_NS,
+};
 
 use haptop_config_schema as cs;
 use haptop_core::{a3, finite3, sat3, v3, wrap_pi, Vector3};
