@@ -11,8 +11,9 @@
 //! 2. the clocks are synced with the sender's session (a valid offset from
 //!    [`crate::monitor::LinkMonitor::offset_for`]), else [`Verdict::Stale`];
 //! 3. both its send time (header) and its production time (`t_ns`), mapped
-//!    into the local clock, are fresh: at most `max_age_ns` old and at most
-//!    [`FUTURE_TOLERANCE_NS`] in the future, else [`Verdict::Stale`];
+//!    into the local clock, are fresh: at most `max_age_ns` old (the
+//!    stream's `ipc_types::max_age::link` limit) and at most
+//!    [`MAPPED_FUTURE_TOLERANCE_NS`] in the future, else [`Verdict::Stale`];
 //! 4. from a NEW session (a restarted peer), additionally later in the local
 //!    clock than the last accepted sample ([`Verdict::Replay`] otherwise):
 //!    a ground link restart is accepted without restarting the vehicle,
@@ -22,18 +23,13 @@
 use crate::monitor::to_local;
 use crate::wire::Header;
 
-/// Age limit of a joystick setpoint at the vehicle link, send time and
-/// production time mapped into the vehicle clock \[ns\]. Twice the
-/// supervisor's 50 ms link-loss limit: a late setpoint is still published
-/// with its true (mapped) production time, and the supervisor judges its
-/// age; only older ones are refused here, as replays of the past.
-pub const SETPOINT_MAX_AGE_NS: u64 = 100_000_000;
-/// Age limit of feedback at the ground link \[ns\] (the haptic loop's own
-/// limits are 50 ms for x and x_d, 75 ms for the map).
-pub const FEEDBACK_MAX_AGE_NS: u64 = 100_000_000;
-/// How far in the future a mapped time may be \[ns\]: the offset estimate's
-/// error (half the min RTT) plus scheduling slack.
-pub const FUTURE_TOLERANCE_NS: u64 = 10_000_000;
+/// How far in the future a time MAPPED from the peer's clock may be \[ns\]:
+/// the clock-offset estimate's error (half the min RTT) plus scheduling
+/// slack. Not `ipc_types::FUTURE_TOLERANCE_NS` (2 ms, for stamps of this
+/// host's own clock): a mapped time carries the offset's error too.
+// TODO(lead): move to ipc_types::max_age::link (a limit of the link ends'
+// freshness rule, like SETPOINT_NS and FEEDBACK_NS).
+pub const MAPPED_FUTURE_TOLERANCE_NS: u64 = 10_000_000;
 
 /// The guard's judgement of one sample.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -97,7 +93,7 @@ impl ReplayGuard {
         };
         let send_local_ns = to_local(h.send_ns, offset);
         let sample_local_ns = to_local(sample_t_ns, offset);
-        let horizon = now_ns.saturating_add(FUTURE_TOLERANCE_NS);
+        let horizon = now_ns.saturating_add(MAPPED_FUTURE_TOLERANCE_NS);
         for t in [send_local_ns, sample_local_ns] {
             if t > horizon || now_ns.saturating_sub(t) > self.max_age_ns || t == 0 {
                 return Verdict::Stale;
@@ -132,6 +128,7 @@ impl ReplayGuard {
 mod tests {
     use super::*;
     use crate::wire::Kind;
+    use ipc_types::max_age::link::SETPOINT_NS;
 
     const MS: u64 = 1_000_000;
     const OFF: i64 = 5_000 * MS as i64; // sender 5 s ahead
@@ -150,7 +147,7 @@ mod tests {
 
     #[test]
     fn fresh_in_order_samples_are_accepted_with_local_times() {
-        let mut g = ReplayGuard::new(SETPOINT_MAX_AGE_NS);
+        let mut g = ReplayGuard::new(SETPOINT_NS);
         let now = 100_000 * MS;
         for k in 1..=10u64 {
             let t = now + k * MS;
@@ -168,7 +165,7 @@ mod tests {
 
     #[test]
     fn same_session_replays_are_refused_whatever_their_age() {
-        let mut g = ReplayGuard::new(SETPOINT_MAX_AGE_NS);
+        let mut g = ReplayGuard::new(SETPOINT_NS);
         let t = 100_000 * MS;
         assert!(matches!(
             g.check(&h(7, 5, t), peer(t), t + MS, Some(OFF)),
@@ -202,12 +199,12 @@ mod tests {
 
     #[test]
     fn stale_future_and_unsynced_samples_are_refused() {
-        let mut g = ReplayGuard::new(SETPOINT_MAX_AGE_NS);
+        let mut g = ReplayGuard::new(SETPOINT_NS);
         let now = 100_000 * MS;
         // unsynced
         assert_eq!(g.check(&h(7, 1, now), peer(now), now, None), Verdict::Stale);
         // send time too old (exactly the limit passes)
-        let old = now - SETPOINT_MAX_AGE_NS - 1;
+        let old = now - SETPOINT_NS - 1;
         assert_eq!(
             g.check(&h(7, 1, old), peer(now), now, Some(OFF)),
             Verdict::Stale
@@ -218,7 +215,7 @@ mod tests {
             Verdict::Stale
         );
         // from the future beyond the tolerance
-        let fut = now + FUTURE_TOLERANCE_NS + 1;
+        let fut = now + MAPPED_FUTURE_TOLERANCE_NS + 1;
         assert_eq!(
             g.check(&h(7, 1, fut), peer(now), now, Some(OFF)),
             Verdict::Stale
@@ -233,7 +230,7 @@ mod tests {
             Verdict::Stale
         );
         // the limits themselves pass
-        let lim = now - SETPOINT_MAX_AGE_NS;
+        let lim = now - SETPOINT_NS;
         assert!(matches!(
             g.check(&h(7, 1, lim), peer(lim), now, Some(OFF)),
             Verdict::Accept { .. }
@@ -247,7 +244,7 @@ mod tests {
 
     #[test]
     fn a_new_session_is_accepted_only_when_fresh_and_newer() {
-        let mut g = ReplayGuard::new(SETPOINT_MAX_AGE_NS);
+        let mut g = ReplayGuard::new(SETPOINT_NS);
         let t = 100_000 * MS;
         assert!(matches!(
             g.check(&h(1, 1000, t), peer(t), t + MS, Some(OFF)),

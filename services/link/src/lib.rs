@@ -22,6 +22,9 @@
 //! - [`monitor`]: heartbeats, NTP clock sync with a min-RTT filter, loss,
 //!   jitter, latency → `LinkState`;
 //! - [`guard`]: replay and freshness guard;
+//! - [`step`]: the decisions of each end as pure steps (what is published of
+//!   what arrives, what is sent of this host's samples, the fault bits),
+//!   which the shell and the in-process flight both call;
 //! - [`streams`]: key expressions, kinds, priorities, identities;
 //! - [`keys`]: credentials (`haptop keys`), the key-permission check;
 //! - [`zconfig`]: the Zenoh configuration and ACL of each side;
@@ -38,6 +41,7 @@ pub mod map;
 pub mod monitor;
 pub mod ring;
 pub mod shell;
+pub mod step;
 pub mod streams;
 pub mod wire;
 pub mod zconfig;

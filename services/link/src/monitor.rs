@@ -25,11 +25,12 @@
 //! clock).
 //!
 //! **Peer fresh** (`peer_ok`): a valid heartbeat of the current peer session
-//! — or a data message the guards accepted — within [`PEER_MAX_AGE_NS`]
-//! (100 ms = 5 heartbeat periods). Counting accepted data too keeps a 10 %
-//! lossy link from flagging a live peer lost (four or five heartbeats lost
-//! in a row happen every few minutes at 10 % loss; with the 1 kHz setpoint
-//! or the 200 Hz feedback stream counted, never).
+//! — or a data message the guards accepted — within
+//! [`max_age::link::PEER_NS`] (100 ms = 5 heartbeat periods). Counting
+//! accepted data too keeps a 10 % lossy link from flagging a live peer lost
+//! (four or five heartbeats lost in a row happen every few minutes at 10 %
+//! loss; with the 1 kHz setpoint or the 200 Hz feedback stream counted,
+//! never).
 //!
 //! **Loss** per stream (kind) from link-sequence gaps within a session;
 //! `loss_ratio` over the last second in ten 100 ms buckets. **Jitter**: the
@@ -40,14 +41,12 @@
 //! vehicle publication through the offset, p50/p99 over the last second
 //! from a fixed ring.
 
+use crate::guard::MAPPED_FUTURE_TOLERANCE_NS;
 use crate::wire::{Header, Heartbeat, Kind};
-use ipc_types::LinkState;
+use ipc_types::{fault, max_age, LinkState};
 
 /// Heartbeat period of each side \[ns\] (50 Hz).
 pub const HEARTBEAT_PERIOD_NS: u64 = 20_000_000;
-/// The peer is fresh when its newest valid heartbeat (or accepted data
-/// message) is at most this old \[ns\].
-pub const PEER_MAX_AGE_NS: u64 = 100_000_000;
 /// Window of the min-RTT offset filter \[ns\].
 pub const SYNC_WINDOW_NS: u64 = 2_000_000_000;
 /// A heartbeat exchange with a longer RTT (or an echo of a heartbeat sent
@@ -411,11 +410,25 @@ impl LinkMonitor {
         self.sync.peer_session() != 0 && self.sync.estimate(now_ns).is_some()
     }
 
-    /// Whether the peer is fresh at `now_ns` (see the module doc).
+    /// Whether the peer is fresh at `now_ns`: its newest valid heartbeat
+    /// or accepted data message arrived at most
+    /// [`max_age::link::PEER_NS`] ago (see the module doc). The arrival
+    /// stamps come from the transport's threads, so one may be a little
+    /// after `now_ns`: up to [`MAPPED_FUTURE_TOLERANCE_NS`].
     pub fn peer_ok(&self, now_ns: u64) -> bool {
         self.last_valid_rx_ns != 0
-            && self.last_valid_rx_ns <= now_ns.saturating_add(crate::guard::FUTURE_TOLERANCE_NS)
-            && now_ns.saturating_sub(self.last_valid_rx_ns) <= PEER_MAX_AGE_NS
+            && self.last_valid_rx_ns <= now_ns.saturating_add(MAPPED_FUTURE_TOLERANCE_NS)
+            && now_ns.saturating_sub(self.last_valid_rx_ns) <= max_age::link::PEER_NS
+    }
+
+    /// The fault bits of this link end at `now_ns`: `fault::LINK_STALE`
+    /// while the peer is not fresh ([`peer_ok`](Self::peer_ok)), else 0.
+    pub fn faults(&self, now_ns: u64) -> u32 {
+        if self.peer_ok(now_ns) {
+            0
+        } else {
+            fault::LINK_STALE
+        }
     }
 
     /// How long the peer has been silent at `now_ns` \[ns\]: since its last
@@ -548,6 +561,7 @@ impl LinkMonitor {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ipc_types::max_age::link::PEER_NS;
 
     const MS: u64 = 1_000_000;
 
@@ -633,8 +647,8 @@ mod tests {
         assert_eq!(p.a_to_b(t0 + 20 * MS, 3 * MS), HeartbeatOutcome::Valid);
         assert_eq!(p.b.offset_for(0xA, p.b_clock(t0 + 23 * MS)), Some(-off));
         // peer freshness: 100 ms later than the last heartbeat → stale
-        assert!(p.a.peer_ok(now + PEER_MAX_AGE_NS - 3 * MS));
-        assert!(!p.a.peer_ok(now + PEER_MAX_AGE_NS + 1));
+        assert!(p.a.peer_ok(now + PEER_NS - 3 * MS));
+        assert!(!p.a.peer_ok(now + PEER_NS + 1));
     }
 
     #[test]

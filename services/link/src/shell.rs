@@ -5,12 +5,15 @@
 //! stamps the arrival time, copies the payload into the bounded
 //! [`RxRing`] and wakes the bridge thread (the main thread), which owns
 //! every iceoryx2 port (they are not `Sync`). The bridge thread:
-//! - wakes on every arrival (condition variable) and handles it at once:
-//!   decode, guard, publish into this host's domain;
+//! - wakes on every arrival (condition variable) and hands it at once to
+//!   its side's step (`on_wire` of [`crate::step`]: decode, plausibility,
+//!   guard), publishing what the step returns into this host's domain;
 //! - every [`POLL_PERIOD_NS`] (1 kHz, absolute deadlines) polls its
-//!   iceoryx2 inputs and sends what is new (a setpoint leaves within 1 ms
-//!   of its publication), sends the heartbeat at 50 Hz, publishes
-//!   `LinkState` at 50 Hz and `ServiceHealth` at 5 Hz;
+//!   iceoryx2 inputs, runs its side's `step` on the newest of each with its
+//!   age and sends what the step says (a setpoint leaves within 1 ms of its
+//!   publication), records the step's fault bits in the health, sends the
+//!   heartbeat at 50 Hz, publishes `LinkState` at 50 Hz and `ServiceHealth`
+//!   at 5 Hz;
 //! - on SIGTERM/SIGINT publishes a last health sample flagged
 //!   `ServiceHealth::STOPPING`, closes the Zenoh session (the peer learns
 //!   at once) and releases its ports.
@@ -22,22 +25,21 @@
 //! message; Zenoh's `put` copies each payload into a buffer of its own.
 
 use crate::config::LinkConfig;
-use crate::guard::{ReplayGuard, Verdict, FEEDBACK_MAX_AGE_NS, SETPOINT_MAX_AGE_NS};
 use crate::keys::{self, Role};
-use crate::map::decimate;
-use crate::monitor::{to_local, LinkMonitor, HEARTBEAT_PERIOD_NS};
+use crate::monitor::{LinkMonitor, HEARTBEAT_PERIOD_NS};
 use crate::ring::{RxRing, RxSlot};
+use crate::step::{Downlink, GsLinkInputs, GsLinkState, UavLinkInputs, UavLinkState};
 use crate::streams::{down_all, up_all, validate_vehicle_id, Dir, Stream};
-use crate::wire::{self, Header, MapMsg, WireBuf, MAX_WIRE_BYTES};
+use crate::wire::{self, Header, WireBuf, MAX_WIRE_BYTES};
 use crate::zconfig::{self, LinkEndpoint, Side};
 use haptop_config_schema::ConfigError;
 use haptop_runtime::health::LoopStats;
 use haptop_runtime::log::{error, info, warn};
 use haptop_runtime::notify::Notifier;
 use haptop_runtime::periodic::Tick;
-use haptop_runtime::{checks, now_ns, open_node, shutdown, IpcNode, Pub, Sub, HEALTH_PERIOD_NS};
+use haptop_runtime::{now_ns, open_node, shutdown, IpcNode, Pub, Sub, HEALTH_PERIOD_NS};
 use ipc_types::{
-    fault, svc, JoystickSetpoint, LinkState, ObstacleMap, ServiceHealth, SupervisorState,
+    svc, JoystickSetpoint, LinkState, ObstacleMap, ServiceHealth, SupervisorState,
     TrajectorySetpoint, VehicleState,
 };
 use std::io::Read;
@@ -52,10 +54,6 @@ use zenoh::Wait;
 pub const POLL_PERIOD_NS: u64 = 1_000_000;
 /// Period of the `LinkState` output \[ns\] (50 Hz, `ipc_types::SERVICES`).
 pub const LINK_STATE_PERIOD_NS: u64 = 20_000_000;
-/// The ground sends a joystick setpoint only while it is at most this old
-/// \[ns\] (the supervisor's link-loss limit): an old sample from the topic's
-/// history is not news.
-pub const SETPOINT_SEND_MAX_AGE_NS: u64 = 50_000_000;
 /// Default of `--setpoint-rate-hz` (gs-link) \[Hz\].
 pub const DEFAULT_SETPOINT_RATE_HZ: u32 = 200;
 /// Default of `--feedback-rate-hz` (uav-link) \[Hz\].
@@ -395,10 +393,11 @@ fn run(bin: &str, setup: impl FnOnce() -> Result<Setup, String>) -> ExitCode {
     }
 }
 
-/// What both sides share: the monitor, the Zenoh publishers, the outputs.
+/// What both sides share: the Zenoh publishers, the outputs. (The link
+/// monitor belongs to each side's step state, [`crate::step`].)
 struct Core {
     bin: String,
-    monitor: LinkMonitor,
+    session: u64,
     /// Per stream, its publishers: one per lane that carries it (empty:
     /// not this side's stream); a message goes on lane `seq mod len`.
     pubs: Vec<Vec<zenoh::pubsub::Publisher<'static>>>,
@@ -422,7 +421,7 @@ impl Core {
         let p = &self.pubs[i][(self.seqs[i] % lanes as u64) as usize];
         let h = Header {
             kind: s.kind(),
-            session: self.monitor.session(),
+            session: self.session,
             seq: self.seqs[i],
             send_ns: now_ns(),
         };
@@ -432,30 +431,20 @@ impl Core {
         }
     }
 
-    fn send_heartbeat(&mut self, s: Stream) {
+    fn send_heartbeat(&mut self, s: Stream, monitor: &mut LinkMonitor) {
         let Some(p) = self.pubs[stream_index(s)].first() else {
             return;
         };
-        let (h, hb) = self.monitor.next_heartbeat(now_ns());
+        let (h, hb) = monitor.next_heartbeat(now_ns());
         let n = wire::encode_heartbeat(&h, &hb, &mut self.buf);
         if p.put(&self.buf[..n]).wait().is_err() {
             self.send_errors += 1;
         }
     }
 
-    fn publish_link_state(&mut self, now: u64) {
-        self.monitor.fill(now, &mut self.link_state);
+    fn publish_link_state(&mut self, monitor: &mut LinkMonitor, now: u64) {
+        monitor.fill(now, &mut self.link_state);
         let _ = self.link_pub.publish(&mut self.link_state);
-    }
-
-    /// Heartbeat handling common to both sides.
-    fn on_heartbeat(&mut self, h: &Header, body: &[u8], rx_ns: u64) {
-        match wire::decode_heartbeat(body) {
-            Ok(hb) => {
-                self.monitor.on_heartbeat(h, &hb, rx_ns);
-            }
-            Err(_) => self.monitor.count_malformed(),
-        }
     }
 }
 
@@ -463,20 +452,19 @@ fn stream_index(s: Stream) -> usize {
     Stream::ALL.iter().position(|x| *x == s).unwrap_or(0)
 }
 
-/// One side's iceoryx2 ports and per-side logic.
+/// One side's iceoryx2 ports around its step state ([`crate::step`]).
 trait SideIo {
-    /// Poll this host's inputs and send what is new (every 1 ms).
-    fn on_tick(&mut self, core: &mut Core, now: u64);
-    /// A message from the peer on stream `s` whose header decoded as `h`.
-    fn on_message(&mut self, core: &mut Core, s: Stream, h: &Header, body: &[u8], rx_ns: u64);
+    /// The side's link monitor (heartbeats, `LinkState`).
+    fn monitor(&mut self) -> &mut LinkMonitor;
+    /// Poll this host's inputs, step, send what the step says (every 1 ms);
+    /// the step's fault bits.
+    fn on_tick(&mut self, core: &mut Core, now: u64) -> u32;
+    /// A message from the peer, as the Zenoh callback queued it.
+    fn on_slot(&mut self, slot: &RxSlot);
 }
 
 fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
     let e = |e: haptop_runtime::Error| e.to_string();
-    let side_state = match s.side {
-        Side::Ground => LinkState::GROUND,
-        Side::Vehicle => LinkState::VEHICLE,
-    };
     let session_id = random_session_id();
     // SCHED_FIFO at the contract's priority (below every flight loop) and
     // pinned, BEFORE the Zenoh session exists: its runtime threads inherit
@@ -490,9 +478,10 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
         .ok();
     let link_pub = Pub::<LinkState>::new(node).map_err(e)?;
     let mut io: Box<dyn SideIo> = match s.side {
-        Side::Ground => Box::new(Ground::new(node, s.up_interval_ns)?),
+        Side::Ground => Box::new(Ground::new(node, session_id, s.up_interval_ns)?),
         Side::Vehicle => Box::new(Vehicle::new(
             node,
+            session_id,
             s.feedback_interval_ns,
             s.map_interval_ns,
         )?),
@@ -506,7 +495,7 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
     };
     let mut core = Core {
         bin: bin.to_string(),
-        monitor: LinkMonitor::new(side_state, session_id),
+        session: session_id,
         pubs: std::mem::take(&mut lanes.pubs),
         seqs: [0; Stream::ALL.len()],
         buf: [0; MAX_WIRE_BYTES],
@@ -540,7 +529,7 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
     let mut slot = RxSlot::default();
     while !shutdown::shutdown_requested() {
         while ring.pop(&mut slot) {
-            handle(&mut *io, &mut core, &slot);
+            io.on_slot(&slot);
         }
         let now = now_ns();
         if now >= next_tick {
@@ -552,13 +541,13 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
                 wake_latency_ns: now - deadline,
                 missed,
             };
-            io.on_tick(&mut core, now);
+            let faults = io.on_tick(&mut core, now);
             if now >= next_hb {
-                core.send_heartbeat(hb_stream);
+                core.send_heartbeat(hb_stream, io.monitor());
                 next_hb = advance(next_hb, HEARTBEAT_PERIOD_NS, now);
             }
             if now >= next_ls {
-                core.publish_link_state(now);
+                core.publish_link_state(io.monitor(), now);
                 next_ls = advance(next_ls, LINK_STATE_PERIOD_NS, now);
             }
             if now >= next_health {
@@ -574,14 +563,13 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
                 next_report = advance(next_report, LINK_REPORT_PERIOD_NS, now);
             }
             if s.side == Side::Ground {
-                redial_if_the_vehicle_restarted(&s, &ring, &mut lanes, &mut core, &mut probe, now);
+                let silent_ns = io.monitor().silent_for(now);
+                redial_if_the_vehicle_restarted(
+                    &s, &ring, &mut lanes, &mut core, &mut probe, silent_ns, now,
+                );
             }
             notifier.tick(now);
-            stats.record_faults(if core.monitor.peer_ok(now) {
-                0
-            } else {
-                fault::LINK_STALE
-            });
+            stats.record_faults(faults);
             stats.record(&tick, now_ns().saturating_sub(now));
             next_tick = deadline + POLL_PERIOD_NS;
         }
@@ -598,7 +586,7 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
     if let Some(p) = health_pub.as_mut() {
         let _ = p.publish(&mut health);
     }
-    let (rx, lost, replay, stale, malformed, setpoints) = core.monitor.counters();
+    let (rx, lost, replay, stale, malformed, setpoints) = io.monitor().counters();
     info!(
         "{bin}: stopping: received {rx}, lost {lost}, refused {replay} replayed / {stale} stale / {malformed} malformed, setpoints {setpoints}, rx ring overwrites {}, send errors {}",
         ring.overwritten(),
@@ -751,7 +739,7 @@ struct Probe {
 
 /// The vehicle silent this long \[ns\] (no valid heartbeat or message:
 /// three heartbeats and the feedback streams between them) starts a probe.
-/// Before the link's own loss limit (`monitor::PEER_MAX_AGE_NS`, 100 ms) on
+/// Before the link's own loss limit (`max_age::link::PEER_NS`, 100 ms) on
 /// purpose: a probe that finds the same peer changes nothing, so an early
 /// one costs a handshake, and a late one costs the operator time.
 pub const PROBE_AFTER_NS: u64 = 3 * HEARTBEAT_PERIOD_NS;
@@ -773,6 +761,7 @@ fn redial_if_the_vehicle_restarted(
     lanes: &mut Lanes,
     core: &mut Core,
     probe: &mut Probe,
+    silent_ns: u64,
     now: u64,
 ) {
     if let Some(h) = probe.running.take_if(|h| h.is_finished()) {
@@ -799,7 +788,7 @@ fn redial_if_the_vehicle_restarted(
         }
         return;
     }
-    let silent = core.monitor.silent_for(now) >= PROBE_AFTER_NS;
+    let silent = silent_ns >= PROBE_AFTER_NS;
     if !silent || probe.running.is_some() || now < probe.next_ns {
         return;
     }
@@ -871,197 +860,85 @@ fn report_links(bin: &str, sessions: &[zenoh::Session], last: &mut String) {
     }
 }
 
-fn handle(io: &mut dyn SideIo, core: &mut Core, slot: &RxSlot) {
-    let Some(&s) = Stream::ALL.get(slot.stream as usize) else {
-        core.monitor.count_malformed();
-        return;
-    };
-    let Some(bytes) = slot.payload() else {
-        core.monitor.count_malformed();
-        return;
-    };
-    match wire::decode_header_of(bytes, s.kind()) {
-        Ok((h, body)) => {
-            core.monitor.on_rx(&h, slot.rx_ns);
-            io.on_message(core, s, &h, body, slot.rx_ns);
-        }
-        Err(_) => core.monitor.count_malformed(),
-    }
-}
-
-/// Counts a verdict; returns the sample's local production time when
-/// accepted.
-fn judge(core: &mut Core, v: Verdict, rx_ns: u64) -> Option<u64> {
-    match v {
-        Verdict::Accept {
-            sample_local_ns, ..
-        } => {
-            core.monitor.on_accepted(rx_ns);
-            Some(sample_local_ns)
-        }
-        Verdict::Replay => {
-            core.monitor.count_replay();
-            None
-        }
-        Verdict::Stale => {
-            core.monitor.count_stale();
-            None
-        }
-    }
-}
-
 // ------------------------------------------------------------- vehicle
 
 struct Vehicle {
+    end: Box<UavLinkState>,
     setpoint_pub: Pub<JoystickSetpoint>,
-    guard: ReplayGuard,
     state: Sub<VehicleState>,
     traj: Sub<TrajectorySetpoint>,
     sup: Sub<SupervisorState>,
     map: Sub<ObstacleMap>,
-    pending: [bool; 4],
-    last_sent_ns: [u64; 4],
-    map_msg: Box<MapMsg>,
-    feedback_interval_ns: u64,
-    map_interval_ns: u64,
 }
 
 impl Vehicle {
     fn new(
         node: &IpcNode,
+        session: u64,
         feedback_interval_ns: u64,
         map_interval_ns: u64,
     ) -> Result<Self, String> {
         let e = |e: haptop_runtime::Error| e.to_string();
         Ok(Self {
+            end: Box::new(UavLinkState::new(
+                session,
+                feedback_interval_ns,
+                map_interval_ns,
+            )),
             setpoint_pub: Pub::new(node).map_err(e)?,
-            guard: ReplayGuard::new(SETPOINT_MAX_AGE_NS),
             state: Sub::new(node).map_err(e)?,
             traj: Sub::new(node).map_err(e)?,
             sup: Sub::new(node).map_err(e)?,
             map: Sub::new(node).map_err(e)?,
-            pending: [false; 4],
-            last_sent_ns: [0; 4],
-            map_msg: Box::default(),
-            feedback_interval_ns,
-            map_interval_ns,
         })
     }
 }
 
-fn fresh_to_send(t_ns: u64, now: u64) -> bool {
-    t_ns != 0
-        && t_ns <= now + crate::guard::FUTURE_TOLERANCE_NS
-        && now.saturating_sub(t_ns) <= FEEDBACK_MAX_AGE_NS
-}
-
 impl SideIo for Vehicle {
-    fn on_tick(&mut self, core: &mut Core, now: u64) {
-        const STATE: usize = 0;
-        const TRAJ: usize = 1;
-        const SUP: usize = 2;
-        const MAP: usize = 3;
-        self.pending[STATE] |= self.state.poll().unwrap_or(false);
-        self.pending[TRAJ] |= self.traj.poll().unwrap_or(false);
-        self.pending[SUP] |= self.sup.poll().unwrap_or(false);
-        self.pending[MAP] |= self.map.poll().unwrap_or(false);
-
-        let due = |last: u64, min: u64| now.saturating_sub(last) >= min;
-        let fb = self.feedback_interval_ns;
-        if self.pending[STATE] && due(self.last_sent_ns[STATE], fb) {
-            self.pending[STATE] = false;
-            if let Some(v) = self
-                .state
-                .latest()
-                .copied()
-                .filter(|v| fresh_to_send(v.t_ns, now))
-            {
-                core.send(Stream::DownVehicleState, |h, b| {
-                    wire::encode_vehicle_state(h, &v, b)
-                });
-                self.last_sent_ns[STATE] = now;
-            }
-        }
-        if self.pending[TRAJ] && due(self.last_sent_ns[TRAJ], fb) {
-            self.pending[TRAJ] = false;
-            if let Some(t) = self
-                .traj
-                .latest()
-                .copied()
-                .filter(|t| fresh_to_send(t.t_ns, now))
-            {
-                core.send(Stream::DownTrajectory, |h, b| {
-                    wire::encode_trajectory(h, &t, b)
-                });
-                self.last_sent_ns[TRAJ] = now;
-            }
-        }
-        if self.pending[SUP] && due(self.last_sent_ns[SUP], fb) {
-            self.pending[SUP] = false;
-            if let Some(m) = self
-                .sup
-                .latest()
-                .copied()
-                .filter(|m| fresh_to_send(m.t_ns, now))
-            {
-                core.send(Stream::DownSupervisor, |h, b| {
-                    wire::encode_supervisor(h, &m, b)
-                });
-                self.last_sent_ns[SUP] = now;
-            }
-        }
-        if self.pending[MAP] && due(self.last_sent_ns[MAP], self.map_interval_ns) {
-            self.pending[MAP] = false;
-            // render range around the vehicle (else around x_d)
-            let base = self
-                .state
-                .latest()
-                .map(|v| [v.x_m[0], v.x_m[1]])
-                .or_else(|| self.traj.latest().map(|t| [t.x_d_m[0], t.x_d_m[1]]))
-                .filter(|b| b[0].is_finite() && b[1].is_finite());
-            if let (Some(base), Some(m)) = (base, self.map.latest()) {
-                if fresh_to_send(m.t_ns, now) {
-                    decimate(m, base, &mut self.map_msg);
-                    let msg = &*self.map_msg;
-                    core.send(Stream::DownMap, |h, b| wire::encode_map(h, msg, b));
-                    self.last_sent_ns[MAP] = now;
-                }
-            }
-        }
+    fn monitor(&mut self) -> &mut LinkMonitor {
+        &mut self.end.monitor
     }
 
-    fn on_message(&mut self, core: &mut Core, s: Stream, h: &Header, body: &[u8], rx_ns: u64) {
-        match s {
-            Stream::UpHeartbeat => core.on_heartbeat(h, body, rx_ns),
-            Stream::UpSetpoint => {
-                let mut sp = match wire::decode_setpoint(body) {
-                    Ok(sp) if checks::joystick_setpoint_ok(&sp) => sp,
-                    _ => {
-                        core.monitor.count_malformed();
-                        return;
-                    }
-                };
-                let now = now_ns();
-                let off = core.monitor.offset_for(h.session, now);
-                let v = self.guard.check(h, sp.t_ns, now, off);
-                if let Some(t_local) = judge(core, v, rx_ns) {
-                    // Stamped on arrival: the supervisor's 50 ms age check
-                    // then measures the time since the last setpoint that
-                    // ARRIVED (issue 6: safe hover within 100 ms of it).
-                    // The production age (t_local, the ground's stamp in
-                    // this clock) was judged just above: older than
-                    // SETPOINT_MAX_AGE_NS is refused, never published; it
-                    // is the latency the link reports.
-                    sp.t_ns = 0; // publish() stamps now
-                    if self.setpoint_pub.publish(&mut sp).is_ok() {
-                        let done = now_ns();
-                        core.monitor.count_setpoint();
-                        core.monitor
-                            .record_latency(done, done.saturating_sub(t_local));
-                    }
-                }
-            }
-            _ => core.monitor.count_malformed(),
+    fn on_tick(&mut self, core: &mut Core, now: u64) -> u32 {
+        let _ = self.state.poll();
+        let _ = self.traj.poll();
+        let _ = self.sup.poll();
+        let _ = self.map.poll();
+        let inp = UavLinkInputs {
+            vehicle_state: self.state.aged(now),
+            trajectory: self.traj.aged(now),
+            supervisor: self.sup.aged(now),
+            map: self.map.aged(now),
+        };
+        let out = self.end.step(&inp, now);
+        if let Some(v) = out.vehicle_state {
+            core.send(Stream::DownVehicleState, |h, b| {
+                wire::encode_vehicle_state(h, &v, b)
+            });
+        }
+        if let Some(t) = out.trajectory {
+            core.send(Stream::DownTrajectory, |h, b| {
+                wire::encode_trajectory(h, &t, b)
+            });
+        }
+        if let Some(m) = out.supervisor {
+            core.send(Stream::DownSupervisor, |h, b| {
+                wire::encode_supervisor(h, &m, b)
+            });
+        }
+        if let Some(msg) = out.map {
+            core.send(Stream::DownMap, |h, b| wire::encode_map(h, msg, b));
+        }
+        out.faults
+    }
+
+    fn on_slot(&mut self, slot: &RxSlot) {
+        let stream = Stream::ALL.get(slot.stream as usize).copied();
+        if let Some(mut sp) = self
+            .end
+            .on_wire(stream, slot.payload(), slot.rx_ns, now_ns())
+        {
+            let _ = self.setpoint_pub.publish_stamped(&mut sp);
         }
     }
 }
@@ -1069,125 +946,64 @@ impl SideIo for Vehicle {
 // -------------------------------------------------------------- ground
 
 struct Ground {
+    end: Box<GsLinkState>,
     setpoint: Sub<JoystickSetpoint>,
-    last_sent_t_ns: u64,
-    /// The newest fresh setpoint not yet sent, and when the last one went.
-    pending: Option<JoystickSetpoint>,
-    last_send_ns: u64,
-    up_interval_ns: u64,
     state_pub: Pub<VehicleState>,
     traj_pub: Pub<TrajectorySetpoint>,
     sup_pub: Pub<SupervisorState>,
     map_pub: Pub<ObstacleMap>,
-    guards: [ReplayGuard; 4],
-    map_msg: Box<MapMsg>,
-    map_out: Box<ObstacleMap>,
 }
 
 impl Ground {
-    fn new(node: &IpcNode, up_interval_ns: u64) -> Result<Self, String> {
+    fn new(node: &IpcNode, session: u64, up_interval_ns: u64) -> Result<Self, String> {
         let e = |e: haptop_runtime::Error| e.to_string();
         Ok(Self {
+            end: Box::new(GsLinkState::new(session, up_interval_ns)),
             setpoint: Sub::new(node).map_err(e)?,
-            last_sent_t_ns: 0,
-            pending: None,
-            last_send_ns: 0,
-            up_interval_ns,
             state_pub: Pub::new(node).map_err(e)?,
             traj_pub: Pub::new(node).map_err(e)?,
             sup_pub: Pub::new(node).map_err(e)?,
             map_pub: Pub::new(node).map_err(e)?,
-            guards: [ReplayGuard::new(FEEDBACK_MAX_AGE_NS); 4],
-            map_msg: Box::default(),
-            map_out: Box::new(ObstacleMap::zeroed()),
         })
     }
 }
 
-/// A non-zero stamp of the peer's clock in the local clock (0 stays 0).
-fn map_stamp(t_peer: u64, offset: i64) -> u64 {
-    if t_peer == 0 {
-        0
-    } else {
-        to_local(t_peer, offset)
-    }
-}
-
 impl SideIo for Ground {
-    fn on_tick(&mut self, core: &mut Core, now: u64) {
-        let last = &mut self.last_sent_t_ns;
-        let pending = &mut self.pending;
-        let _ = self.setpoint.poll_each(|s| {
-            let fresh = s.t_ns > *last
-                && s.t_ns <= now + crate::guard::FUTURE_TOLERANCE_NS
-                && now.saturating_sub(s.t_ns) <= SETPOINT_SEND_MAX_AGE_NS;
-            if fresh && checks::joystick_setpoint_ok(s) {
-                *last = s.t_ns;
-                *pending = Some(*s);
-            }
-        });
-        if now.saturating_sub(self.last_send_ns) >= self.up_interval_ns {
-            if let Some(s) = self.pending.take() {
-                core.send(Stream::UpSetpoint, |h, b| wire::encode_setpoint(h, &s, b));
-                core.monitor.count_setpoint();
-                self.last_send_ns = now;
-            }
-        }
+    fn monitor(&mut self) -> &mut LinkMonitor {
+        &mut self.end.monitor
     }
 
-    fn on_message(&mut self, core: &mut Core, s: Stream, h: &Header, body: &[u8], rx_ns: u64) {
-        let now = now_ns();
-        let off = core.monitor.offset_for(h.session, now);
-        match s {
-            Stream::DownHeartbeat => core.on_heartbeat(h, body, rx_ns),
-            Stream::DownVehicleState => {
-                let mut v = match wire::decode_vehicle_state(body) {
-                    Ok(v) if checks::vehicle_state_ok(&v) => v,
-                    _ => return core.monitor.count_malformed(),
-                };
-                let verdict = self.guards[0].check(h, v.t_ns, now, off);
-                if let Some(t) = judge(core, verdict, rx_ns) {
-                    v.t_ns = t;
-                    let _ = self.state_pub.publish_stamped(&mut v);
-                }
+    fn on_tick(&mut self, core: &mut Core, now: u64) -> u32 {
+        let _ = self.setpoint.poll();
+        let inp = GsLinkInputs {
+            setpoint: self.setpoint.aged(now),
+        };
+        let out = self.end.step(&inp, now);
+        if let Some(s) = out.setpoint {
+            core.send(Stream::UpSetpoint, |h, b| wire::encode_setpoint(h, &s, b));
+        }
+        out.faults
+    }
+
+    fn on_slot(&mut self, slot: &RxSlot) {
+        let stream = Stream::ALL.get(slot.stream as usize).copied();
+        match self
+            .end
+            .on_wire(stream, slot.payload(), slot.rx_ns, now_ns())
+        {
+            Some(Downlink::VehicleState(mut v)) => {
+                let _ = self.state_pub.publish_stamped(&mut v);
             }
-            Stream::DownTrajectory => {
-                let mut t = match wire::decode_trajectory(body) {
-                    Ok(t) if checks::trajectory_setpoint_ok(&t) => t,
-                    _ => return core.monitor.count_malformed(),
-                };
-                let verdict = self.guards[1].check(h, t.t_ns, now, off);
-                if let (Some(tl), Some(o)) = (judge(core, verdict, rx_ns), off) {
-                    t.t_ns = tl;
-                    t.scan_t_ns = map_stamp(t.scan_t_ns, o);
-                    let _ = self.traj_pub.publish_stamped(&mut t);
-                }
+            Some(Downlink::Trajectory(mut t)) => {
+                let _ = self.traj_pub.publish_stamped(&mut t);
             }
-            Stream::DownSupervisor => {
-                let mut m = match wire::decode_supervisor(body) {
-                    Ok(m) => m,
-                    Err(_) => return core.monitor.count_malformed(),
-                };
-                let verdict = self.guards[2].check(h, m.t_ns, now, off);
-                if let (Some(tl), Some(o)) = (judge(core, verdict, rx_ns), off) {
-                    m.t_ns = tl;
-                    m.mode_since_ns = map_stamp(m.mode_since_ns, o);
-                    let _ = self.sup_pub.publish_stamped(&mut m);
-                }
+            Some(Downlink::Supervisor(mut m)) => {
+                let _ = self.sup_pub.publish_stamped(&mut m);
             }
-            Stream::DownMap => {
-                if wire::decode_map_into(body, &mut self.map_msg).is_err() {
-                    return core.monitor.count_malformed();
-                }
-                let verdict = self.guards[3].check(h, self.map_msg.t_ns, now, off);
-                if let (Some(tl), Some(o)) = (judge(core, verdict, rx_ns), off) {
-                    crate::map::expand(&self.map_msg, &mut self.map_out);
-                    self.map_out.t_ns = tl;
-                    self.map_out.scan_t_ns = map_stamp(self.map_out.scan_t_ns, o);
-                    let _ = self.map_pub.publish_stamped(&mut self.map_out);
-                }
+            Some(Downlink::Map(m)) => {
+                let _ = self.map_pub.publish_stamped(m);
             }
-            _ => core.monitor.count_malformed(),
+            None => {}
         }
     }
 }

@@ -183,7 +183,7 @@ fn setpoints_and_feedback_cross_between_the_domains() {
         assert!(fields_match(s, k), "fields changed: {s:?}");
         let d = s.t_ns as i64 - sent_t[k as usize] as i64;
         assert!(
-            d >= -STAMP_TOL_NS && d <= link::guard::SETPOINT_MAX_AGE_NS as i64,
+            d >= -STAMP_TOL_NS && d <= ipc_types::max_age::link::SETPOINT_NS as i64,
             "t_ns of #{k} is {d} ns after its production"
         );
     }

@@ -9,8 +9,8 @@ mod common;
 
 use common::*;
 use haptop_runtime::{now_ns, Sub};
+use ipc_types::max_age::link::SETPOINT_NS;
 use ipc_types::{JoystickSetpoint, LinkState};
-use link::guard::SETPOINT_MAX_AGE_NS;
 use link::keys::{self, Role};
 use std::time::Duration;
 
@@ -114,7 +114,7 @@ fn replayed_and_stale_setpoints_are_refused_and_counted() {
 
     // 4. bytes of session A captured more than the freshness limit ago
     //    (its newest, seq 20, never replayed before): refused as stale
-    assert!(now_ns() - t1 > SETPOINT_MAX_AGE_NS);
+    assert!(now_ns() - t1 > SETPOINT_NS);
     fg.send_raw(&captured_a[19]);
     let t4 = now_ns();
     let l = ls
