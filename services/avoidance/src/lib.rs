@@ -12,12 +12,19 @@
 //! * [`BlindSpot`] (§4.3): the scanner sees 270°; a displacement commanded
 //!   outside ±90° of the heading is first yawed into view.
 //!
+//! * [`AvoidanceState::step`] (`step.rs`): the service's one step, every
+//!   decision its process takes (freshness, plausibility, the failure
+//!   table's fallbacks, what is published when); the process shell and the
+//!   in-process flight both run it.
+//!
 //! Everything is pure: no I/O, no clock, no allocation in the per-scan and
 //! per-step functions.
 
 use haptop_config_schema as cs;
 
 pub mod cycle;
+pub mod step;
+pub use step::{AvoidanceInputs, AvoidanceOutputs, AvoidanceState};
 
 use haptop_core::{finite3, wrap_pi, UnitQuaternion};
 use nalgebra::Quaternion;

@@ -4,38 +4,17 @@
 //! Every 10 ms (100 Hz, `ipc_types::SERVICES`), and at once when the laser
 //! driver signals a new scan (`ipc_types::LASER_SCAN_READY`, an extra
 //! event cycle between deadlines, so the scan → attitude-target latency
-//! does not wait for the grid: docs/latency.md):
-//! - on each NEW laser scan: the blind-sector memory is updated with the
-//!   previous scan's features, the scan is projected to the NED x-y plane
-//!   with the latest vehicle pose ([`avoidance::project_scan`], §4.2) and the
-//!   features are published as an `ObstacleMap` (for haptic rendering);
-//! - every cycle: v_ob of eq. (7)(8) for the latest x_d
-//!   ([`avoidance::v_ob_with_memory`]) and the blind-spot gate of §4.3
-//!   ([`avoidance::BlindSpot::step_mode`], on the operator's displacement
-//!   x_r − x̂_r), published as `ObstacleVelocity`, stamped with the
-//!   `scan_t_ns` (acquisition time) of the scan its features come from
-//!   (0 while `laser_ok = 0`): the first hop of the scan → attitude-target
-//!   latency (docs/latency.md).
-//!
-//! Faults (DESIGN.md failure table, counted in the health sample):
-//! - laser scan stale (> [`LASER_MAX_AGE_NS`] = 3 scan periods), corrupt
-//!   header or a scan `project_scan` rejects: `laser_ok = 0`, v_ob = 0 (a
-//!   corrupt scan also drops the features and the blind memory); the
-//!   trajectory generator (and the supervisor) treat `laser_ok = 0` as a
-//!   hold, then safe hover: no flying blind;
-//! - vehicle state stale or implausible: a new scan cannot be projected:
-//!   `laser_ok = 0` (the scan is kept and projected as soon as a fresh pose
-//!   arrives while it is still fresh);
-//! - trajectory setpoint stale: v_ob is computed around the vehicle's
-//!   position instead of x_d (at start-up, before the trajectory runs);
-//! - joystick setpoint or x̂_r unavailable: no blind-spot demand (no hold,
-//!   no yaw target).
+//! does not wait for the grid: docs/latency.md), the shell polls its four
+//! subscriptions, hands their newest samples with their ages to the
+//! service's step ([`avoidance::AvoidanceState::step`]) and publishes what
+//! the step built: the `ObstacleVelocity` of every cycle and the
+//! `ObstacleMap` of each projected scan. Every decision (freshness,
+//! plausibility, the failure table's rules, what is published when) is the
+//! step's; its doc lists them. The step's fault bits go to the health
+//! sample.
 
-use avoidance::cycle::{AvoidanceState, CycleInputs};
-pub use avoidance::cycle::{
-    JOYSTICK_MAX_AGE_NS, LASER_MAX_AGE_NS, TRAJECTORY_MAX_AGE_NS, VEHICLE_MAX_AGE_NS,
-};
-use avoidance::AvoidParams;
+use avoidance::{AvoidParams, AvoidanceInputs, AvoidanceState};
+use haptop_runtime::ipc::step_clock_ns;
 use haptop_runtime::{CycleResult, IpcNode, Pub, ServiceShell, Sub, WakeListener};
 use ipc_types::{
     JoystickSetpoint, LaserScan, ObstacleMap, ObstacleVelocity, TrajectorySetpoint, VehicleState,
@@ -58,16 +37,16 @@ pub struct AvoidanceShell {
     joystick: Sub<JoystickSetpoint>,
     vel_pub: Pub<ObstacleVelocity>,
     map_pub: Pub<ObstacleMap>,
-    p: AvoidParams,
     state: Box<AvoidanceState>,
+    /// The map being published (the step's, stamped by the publisher).
     map: Box<ObstacleMap>,
     vel: ObstacleVelocity,
 }
 
 impl AvoidanceShell {
-    /// Opens the ports; validates the parameters; preallocates the feature
-    /// buffers (about 80 kB, boxed: the features with their cached beam
-    /// directions, the blind memory and the published map).
+    /// Opens the ports; validates the parameters; preallocates the step's
+    /// state and the map to publish (about 100 kB, boxed: the features with
+    /// their cached beam directions, the blind memory, the maps).
     pub fn new(node: &IpcNode, p: AvoidParams) -> Result<Self, String> {
         p.validate()?;
         let e = |e: haptop_runtime::Error| e.to_string();
@@ -79,9 +58,8 @@ impl AvoidanceShell {
             joystick: Sub::new(node).map_err(e)?,
             vel_pub: Pub::new(node).map_err(e)?,
             map_pub: Pub::new(node).map_err(e)?,
-            p,
-            state: Box::default(),
-            map: Box::default(),
+            state: Box::new(AvoidanceState::new(p)),
+            map: Box::new(ObstacleMap::zeroed()),
             vel: ObstacleVelocity::zeroed(),
         })
     }
@@ -95,42 +73,32 @@ impl AvoidanceShell {
     pub fn published(&self) -> (u64, u64) {
         (self.vel_pub.sent(), self.map_pub.sent())
     }
-
-    /// Publishes the features of the scan just projected (for rendering).
-    fn publish_map(&mut self) {
-        let f = self.state.features();
-        let m = &mut *self.map;
-        m.scan_t_ns = self.state.last_scan_t_ns();
-        m.n = f.n as u32;
-        m.n_valid = f.n_valid as u32;
-        for (dst, src) in m.xy_m.iter_mut().zip(f.xy_m.iter()) {
-            *dst = [src[0] as f32, src[1] as f32];
-        }
-        let _ = self.map_pub.publish(m);
-    }
 }
 
 impl ServiceShell for AvoidanceShell {
-    /// §4.2 on each new scan, (7)(8)(23) and §4.3 every cycle, with the
-    /// failure table's fallbacks (see the crate doc). No allocation of its own.
+    /// Polls, runs the step on the newest samples aged at the cycle's due
+    /// time ([`step_clock_ns`]) and publishes what it built. No allocation
+    /// of its own.
     fn cycle(&mut self, now_ns: u64) -> CycleResult {
         let _ = self.scan.poll();
         let _ = self.vehicle.poll();
         let _ = self.setpoint.poll();
         let _ = self.joystick.poll();
-        let inputs = CycleInputs {
-            scan: self.scan.fresh(now_ns, LASER_MAX_AGE_NS),
-            vehicle: self.vehicle.fresh(now_ns, VEHICLE_MAX_AGE_NS),
-            setpoint: self.setpoint.fresh(now_ns, TRAJECTORY_MAX_AGE_NS),
-            joystick: self.joystick.fresh(now_ns, JOYSTICK_MAX_AGE_NS),
+        let inputs = AvoidanceInputs {
+            scan: self.scan.aged(now_ns),
+            vehicle: self.vehicle.aged(now_ns),
+            setpoint: self.setpoint.aged(now_ns),
+            joystick: self.joystick.aged(now_ns),
         };
-        let out = self.state.step(&inputs, &self.p);
-        if out.projected {
-            self.publish_map();
+        let out = self.state.step(&inputs, step_clock_ns(now_ns));
+        if let Some(m) = out.map {
+            *self.map = *m;
+            let _ = self.map_pub.publish(&mut self.map);
         }
         self.vel = out.vel;
+        let faults = out.faults;
         let _ = self.vel_pub.publish(&mut self.vel);
-        CycleResult::faults(out.faults)
+        CycleResult::faults(faults)
     }
 
     fn wake_fd(&self) -> Option<i32> {
@@ -187,6 +155,12 @@ mod tests {
         joy: Pub<JoystickSetpoint>,
         vel: Sub<ObstacleVelocity>,
         map: Sub<ObstacleMap>,
+        /// The inputs as a second subscriber sees them (for the reference
+        /// step).
+        scan_sub: Sub<LaserScan>,
+        veh_sub: Sub<VehicleState>,
+        sp_sub: Sub<TrajectorySetpoint>,
+        joy_sub: Sub<JoystickSetpoint>,
         _node: IpcNode,
     }
 
@@ -221,6 +195,10 @@ mod tests {
                 joy: Pub::new(&node).expect("pub"),
                 vel: Sub::new(&node).expect("sub"),
                 map: Sub::new(&node).expect("sub"),
+                scan_sub: Sub::new(&node).expect("sub"),
+                veh_sub: Sub::new(&node).expect("sub"),
+                sp_sub: Sub::new(&node).expect("sub"),
+                joy_sub: Sub::new(&node).expect("sub"),
                 _node: node,
             }
         }
@@ -256,6 +234,12 @@ mod tests {
             self.setpoint(t, X0, X0);
             self.joystick(t, X0);
         }
+        fn poll_inputs(&mut self) {
+            let _ = self.scan_sub.poll();
+            let _ = self.veh_sub.poll();
+            let _ = self.sp_sub.poll();
+            let _ = self.joy_sub.poll();
+        }
         fn out(&mut self) -> ObstacleVelocity {
             assert!(self.vel.poll().expect("poll"), "no ObstacleVelocity");
             *self.vel.latest().expect("vel")
@@ -271,33 +255,64 @@ mod tests {
         (guard, shell, world, node)
     }
 
+    /// The step of a fresh state on the same samples at the same clock:
+    /// what the shell must have published.
+    fn expected(
+        st: &mut AvoidanceState,
+        w: &World,
+        now: u64,
+    ) -> (ObstacleVelocity, Option<ObstacleMap>, u32) {
+        let inputs = AvoidanceInputs {
+            scan: w.scan_sub.aged(now),
+            vehicle: w.veh_sub.aged(now),
+            setpoint: w.sp_sub.aged(now),
+            joystick: w.joy_sub.aged(now),
+        };
+        let out = st.step(&inputs, now);
+        (out.vel, out.map.copied(), out.faults)
+    }
+
+    /// Equal but for the publisher's `t_ns` and `seq`.
+    fn same_vel(a: &ObstacleVelocity, b: &ObstacleVelocity) -> bool {
+        let (mut a, mut b) = (*a, *b);
+        (a.t_ns, a.seq, b.t_ns, b.seq) = (0, 0, 0, 0);
+        // NaN (no yaw demand) compares by bits
+        a.yaw_target_rad.to_bits() == b.yaw_target_rad.to_bits() && {
+            a.yaw_target_rad = 0.0;
+            b.yaw_target_rad = 0.0;
+            a == b
+        }
+    }
+
     #[test]
-    fn a_wall_ahead_pushes_the_setpoint_back_and_is_published_as_a_map() {
+    fn the_shell_publishes_exactly_what_the_step_builds() {
         let (_g, mut sh, mut w, _n) = setup("wall");
+        let mut reference = AvoidanceState::new(AvoidParams::default());
         let t = now_ns();
         w.all_fresh(t);
         w.scan
             .publish_stamped(&mut wall_scan(t - 5_000_000))
             .expect("pub");
+        w.poll_inputs();
         assert_eq!(sh.cycle(t).fault_bits, 0);
+        let (vel, map, faults) = expected(&mut reference, &w, t);
+        assert_eq!(faults, 0);
         let o = w.out();
+        assert!(same_vel(&o, &vel), "{o:?} vs {vel:?}");
         assert_eq!(o.laser_ok, 1);
-        // (7)(8): the wall is north, v_ob points south, symmetric in y
-        assert!(o.v_ob_mps[0] < -0.1, "{:?}", o.v_ob_mps);
-        assert!(
-            o.v_ob_mps[1].abs() < 1e-6 * o.v_ob_mps[0].abs().max(1.0),
-            "{:?}",
-            o.v_ob_mps
-        );
-        assert!(o.n_inside > 10, "{}", o.n_inside);
-        assert!((o.d_min_m - WALL_M).abs() < 0.01, "d_min {}", o.d_min_m);
-        // χ (23) between d_crit and d*: v_max (d − d*)/(d_crit − d*) for the
-        // nearest feature bounds |v_ob| from above
-        let p = AvoidParams::default();
-        assert!(-o.v_ob_mps[0] <= avoidance::chi(WALL_M, &p) + 1e-9);
-        // the map: features on the wall line x = 1.2 m
+        assert!(o.v_ob_mps[0] < -0.1, "the wall is north: {:?}", o.v_ob_mps);
+        // the map: the step's, features on the wall line x = 1.2 m
         assert!(w.map.poll().expect("poll"));
-        let m = w.map.latest().expect("map");
+        let m = *w.map.latest().expect("map");
+        let want = map.expect("the step projected the scan");
+        assert_eq!(
+            (m.scan_t_ns, m.n, m.n_valid),
+            (want.scan_t_ns, want.n, want.n_valid)
+        );
+        assert_eq!(
+            m.xy_m.map(|p| p.map(f32::to_bits)),
+            want.xy_m.map(|p| p.map(f32::to_bits))
+        );
         assert_eq!(m.n as usize, MAX_BEAMS);
         assert!(m.n_valid > 400, "{}", m.n_valid);
         for xy in m.xy_m[..m.n as usize].iter().filter(|p| p[0].is_finite()) {
@@ -306,186 +321,40 @@ mod tests {
         // the same scan is projected once: no second map
         let t2 = t + P_NS;
         w.all_fresh(t2);
+        w.poll_inputs();
         sh.cycle(t2);
+        let (vel, map, _) = expected(&mut reference, &w, t2);
+        assert!(map.is_none());
         assert!(!w.map.poll().expect("poll"));
-        assert_eq!(w.out().laser_ok, 1);
+        assert!(same_vel(&w.out(), &vel));
     }
 
     #[test]
-    fn a_stale_scan_means_laser_not_ok_and_zero_v_ob() {
-        let (_g, mut sh, mut w, _n) = setup("stale");
+    fn the_step_sees_the_ages_of_the_samples_the_shell_holds() {
+        let (_g, mut sh, mut w, _n) = setup("ages");
         let t = now_ns();
         w.all_fresh(t);
         w.scan.publish_stamped(&mut wall_scan(t)).expect("pub");
-        sh.cycle(t);
+        assert_eq!(sh.cycle(t).fault_bits, 0);
         assert_eq!(w.out().laser_ok, 1);
-        // 80 ms later, no new scan (limit 75 ms)
+        // 80 ms later, no new scan (limit 75 ms), a 30 ms old pose (20 ms)
         let t2 = t + 80_000_000;
-        w.all_fresh(t2);
-        assert_eq!(sh.cycle(t2).fault_bits, fault::LASER_STALE);
+        w.vehicle(t2 - 30_000_000, X0, 0.0);
+        w.setpoint(t2, X0, X0);
+        w.joystick(t2, X0);
+        assert_eq!(
+            sh.cycle(t2).fault_bits,
+            fault::LASER_STALE | fault::VEHICLE_STALE
+        );
         let o = w.out();
-        assert_eq!(o.laser_ok, 0);
-        assert_eq!(o.v_ob_mps, [0.0; 3]);
-        assert_eq!(o.d_min_m, f64::INFINITY);
-        // the laser comes back: ok again
+        assert_eq!((o.laser_ok, o.v_ob_mps), (0, [0.0; 3]));
+        // the laser comes back
         let t3 = t2 + P_NS;
         w.all_fresh(t3);
         w.scan.publish_stamped(&mut wall_scan(t3)).expect("pub");
         assert_eq!(sh.cycle(t3).fault_bits, 0);
         assert_eq!(w.out().laser_ok, 1);
-    }
-
-    #[test]
-    fn corrupt_scans_are_implausible_not_panics() {
-        let (_g, mut sh, mut w, _n) = setup("corrupt");
-        let t = now_ns();
-        for (k, mutate) in [
-            |s: &mut LaserScan| s.n_ranges = 0,
-            |s: &mut LaserScan| s.n_ranges = 5_000,
-            |s: &mut LaserScan| s.angle_increment_rad = f64::NAN,
-            |s: &mut LaserScan| s.angle_min_rad = f64::INFINITY,
-        ]
-        .iter()
-        .enumerate()
-        {
-            let tk = t + k as u64 * P_NS;
-            w.all_fresh(tk);
-            let mut s = wall_scan(tk);
-            mutate(&mut s);
-            w.scan.publish_stamped(&mut s).expect("pub");
-            assert_eq!(
-                sh.cycle(tk).fault_bits,
-                fault::INPUT_IMPLAUSIBLE,
-                "case {k}"
-            );
-            let o = w.out();
-            assert_eq!((o.laser_ok, o.v_ob_mps), (0, [0.0; 3]), "case {k}");
-        }
-        // a corrupt pose (not a rotation) with a good scan: cannot project
-        let tk = t + 10 * P_NS;
-        let mut v = VehicleState {
-            t_ns: tk,
-            x_m: X0,
-            q_wxyz: [0.0; 4],
-            ..VehicleState::zeroed()
-        };
-        w.veh.publish_stamped(&mut v).expect("pub");
-        w.setpoint(tk, X0, X0);
-        w.joystick(tk, X0);
-        w.scan.publish_stamped(&mut wall_scan(tk)).expect("pub");
-        assert_ne!(sh.cycle(tk).fault_bits & fault::INPUT_IMPLAUSIBLE, 0);
-        assert_eq!(w.out().laser_ok, 0);
-    }
-
-    #[test]
-    fn without_a_fresh_pose_the_scan_waits_and_laser_is_not_ok() {
-        let (_g, mut sh, mut w, _n) = setup("nopose");
-        let t = now_ns();
-        w.setpoint(t, X0, X0);
-        w.joystick(t, X0);
-        w.vehicle(t - 30_000_000, X0, 0.0); // 30 ms old (limit 20 ms)
-        w.scan.publish_stamped(&mut wall_scan(t)).expect("pub");
-        assert_eq!(sh.cycle(t).fault_bits, fault::VEHICLE_STALE);
-        assert_eq!(w.out().laser_ok, 0);
-        assert!(!w.map.poll().expect("poll"), "projected without a pose");
-        // the pose arrives while the scan is still fresh: projected then
-        let t2 = t + P_NS;
-        w.all_fresh(t2);
-        assert_eq!(sh.cycle(t2).fault_bits, 0);
-        assert_eq!(w.out().laser_ok, 1);
         assert!(w.map.poll().expect("poll"));
-    }
-
-    #[test]
-    fn stale_trajectory_uses_the_vehicle_position_for_v_ob() {
-        let (_g, mut sh, mut w, _n) = setup("notraj");
-        let t = now_ns();
-        w.vehicle(t, X0, 0.0);
-        w.joystick(t, X0);
-        w.scan.publish_stamped(&mut wall_scan(t)).expect("pub");
-        assert_eq!(sh.cycle(t).fault_bits, fault::TRAJECTORY_STALE);
-        let o = w.out();
-        assert_eq!(o.laser_ok, 1);
-        assert!(
-            o.v_ob_mps[0] < -0.1 && (o.d_min_m - WALL_M).abs() < 0.01,
-            "{o:?}"
-        );
-        // no x̂_r: no blind-spot demand
-        assert_eq!(o.hold_translation, 0);
-        assert!(o.yaw_target_rad.is_nan());
-    }
-
-    #[test]
-    fn a_displacement_behind_the_vehicle_holds_translation_and_yaws_round() {
-        let (_g, mut sh, mut w, _n) = setup("blind");
-        let t = now_ns();
-        w.all_fresh(t);
-        // the operator asks for 1 m south: behind the scanner's 270°
-        w.joystick(t, [X0[0] - 1.0, X0[1], X0[2]]);
-        w.scan.publish_stamped(&mut wall_scan(t)).expect("pub");
-        sh.cycle(t);
-        let o = w.out();
-        assert_eq!(o.hold_translation, 1);
-        assert!(
-            (o.yaw_target_rad.abs() - std::f64::consts::PI).abs() < 1e-6,
-            "{}",
-            o.yaw_target_rad
-        );
-        // joystick stale: no demand (and it says so)
-        let t2 = t + 60_000_000;
-        w.vehicle(t2, X0, 0.0);
-        w.setpoint(t2, X0, X0);
-        w.scan.publish_stamped(&mut wall_scan(t2)).expect("pub");
-        assert_eq!(sh.cycle(t2).fault_bits, fault::JOYSTICK_STALE);
-        let o = w.out();
-        assert_eq!(o.hold_translation, 0);
-        assert!(o.yaw_target_rad.is_nan());
-    }
-
-    #[test]
-    fn the_output_carries_the_acquisition_stamp_of_the_scan_it_used() {
-        let (_g, mut sh, mut w, _n) = setup("provenance");
-        let t = now_ns();
-        // no scan yet: no provenance
-        w.all_fresh(t);
-        sh.cycle(t);
-        assert_eq!(w.out().scan_t_ns, 0);
-        // a scan acquired 22 ms ago (a UTM-30LN scan arrives ~19 ms after
-        // its step 0): its acquisition stamp, not the arrival, is carried
-        let t1 = t + P_NS;
-        let acq1 = t1 - 22_000_000;
-        w.all_fresh(t1);
-        w.scan.publish_stamped(&mut wall_scan(acq1)).expect("pub");
-        sh.cycle(t1);
-        let o = w.out();
-        assert_eq!((o.laser_ok, o.scan_t_ns), (1, acq1));
-        assert_eq!(sh.last_velocity().scan_t_ns, acq1);
-        // between scans v_ob follows x_d on the same features: same stamp
-        let t2 = t1 + P_NS;
-        w.all_fresh(t2);
-        sh.cycle(t2);
-        assert_eq!(w.out().scan_t_ns, acq1);
-        // the next scan
-        let t3 = t2 + P_NS;
-        let acq2 = acq1 + 25_000_000;
-        w.all_fresh(t3);
-        w.scan.publish_stamped(&mut wall_scan(acq2)).expect("pub");
-        sh.cycle(t3);
-        assert_eq!(w.out().scan_t_ns, acq2);
-        // the laser goes stale: laser_ok = 0 and no scan used
-        let t4 = acq2 + LASER_MAX_AGE_NS + 5_000_000;
-        w.all_fresh(t4);
-        assert_eq!(sh.cycle(t4).fault_bits, fault::LASER_STALE);
-        let o = w.out();
-        assert_eq!((o.laser_ok, o.scan_t_ns), (0, 0));
-        // a corrupt scan: none either
-        let t5 = t4 + P_NS;
-        w.all_fresh(t5);
-        let mut bad = wall_scan(t5);
-        bad.n_ranges = 0;
-        w.scan.publish_stamped(&mut bad).expect("pub");
-        sh.cycle(t5);
-        assert_eq!(w.out().scan_t_ns, 0);
     }
 
     #[test]

@@ -57,3 +57,116 @@ fn scan_pipeline_does_not_allocate() {
     assert!(valid > 10_000 * 500, "the scans produced features: {valid}");
     assert_eq!(n, 0, "scan pipeline allocated {n} times");
 }
+
+/// The service's step (`AvoidanceState::step`), 10 000 cycles of 10 ms: a
+/// scan every 40 ms, corrupt scans, an implausible pose, inputs ageing out,
+/// the operator asking behind the vehicle; and the former interface
+/// (`cycle::AvoidanceState::step`, what `haptop replay` calls) on the same.
+#[test]
+fn the_step_allocates_nothing() {
+    use avoidance::cycle::{self, CycleInputs};
+    use avoidance::{AvoidanceInputs, AvoidanceState};
+    use ipc_types::{Aged, JoystickSetpoint, LaserScan, TrajectorySetpoint, VehicleState};
+
+    const P_NS: u64 = 10_000_000;
+    let x0 = [0.0, 0.0, -1.0];
+    let mut scan = Box::new(LaserScan {
+        n_ranges: MAX_BEAMS as u32,
+        angle_min_rad: -135f64.to_radians(),
+        angle_increment_rad: 0.25f64.to_radians(),
+        ..LaserScan::zeroed()
+    });
+    for i in 0..MAX_BEAMS {
+        scan.ranges_mm[i] = 1200 + (i as u32 * 7) % 900;
+    }
+    let mut veh = VehicleState {
+        q_wxyz: [1.0, 0.0, 0.0, 0.0],
+        x_m: x0,
+        ..VehicleState::zeroed()
+    };
+    let mut sp = TrajectorySetpoint {
+        x_d_m: x0,
+        xr_hat_m: x0,
+        ..TrajectorySetpoint::zeroed()
+    };
+    let mut joy = JoystickSetpoint {
+        x_r_m: [-1.0, 0.0, -1.0],
+        device_ok: 1,
+        ..JoystickSetpoint::zeroed()
+    };
+    let mut st = AvoidanceState::new(AvoidParams::default());
+    let mut old = cycle::AvoidanceState::new();
+    let p = AvoidParams::default();
+    let t0 = 1_000_000_000_000u64;
+    let mut maps = 0u32;
+    let mut faulty = 0u32;
+    let mut ok = 0u32;
+    let mut sink = 0.0;
+    let mut run = |k: u64,
+                   st: &mut AvoidanceState,
+                   old: &mut cycle::AvoidanceState,
+                   scan: &mut LaserScan,
+                   veh: &mut VehicleState,
+                   sp: &mut TrajectorySetpoint,
+                   joy: &mut JoystickSetpoint| {
+        let t = t0 + k * P_NS;
+        let fresh = |v: &mut VehicleState, s: &mut TrajectorySetpoint, j: &mut JoystickSetpoint| {
+            v.t_ns = t;
+            v.x_m = x0;
+            s.t_ns = t;
+            j.t_ns = t;
+        };
+        match k % 8 {
+            0 | 4 => {
+                fresh(veh, sp, joy);
+                scan.t_ns = t;
+                scan.seq += 1;
+                scan.n_ranges = MAX_BEAMS as u32;
+            }
+            1 | 2 | 5 => fresh(veh, sp, joy),
+            3 => {
+                fresh(veh, sp, joy);
+                scan.t_ns = t;
+                scan.seq += 1;
+                scan.n_ranges = 0;
+            }
+            6 => veh.x_m = [f64::NAN, 0.0, -1.0],
+            _ => {}
+        }
+        let inputs = AvoidanceInputs {
+            scan: Aged::at(Some(&*scan), t),
+            vehicle: Aged::at(Some(&*veh), t),
+            setpoint: Aged::at(Some(&*sp), t),
+            joystick: Aged::at(Some(&*joy), t),
+        };
+        let out = st.step(&inputs, t);
+        maps += u32::from(out.map.is_some());
+        faulty += u32::from(out.faults != 0);
+        ok += u32::from(out.vel.laser_ok);
+        sink += out.vel.v_ob_mps[0];
+        let o = old.step(
+            &CycleInputs {
+                scan: Some(&*scan),
+                vehicle: Some(&*veh),
+                setpoint: Some(&*sp),
+                joystick: Some(&*joy),
+            },
+            &p,
+        );
+        sink += o.vel.v_ob_mps[0];
+    };
+    // warm-up
+    for k in 0..10 {
+        run(k, &mut st, &mut old, &mut scan, &mut veh, &mut sp, &mut joy);
+    }
+    let n = count_allocs(|| {
+        for k in 10..10_010 {
+            run(k, &mut st, &mut old, &mut scan, &mut veh, &mut sp, &mut joy);
+        }
+    });
+    assert!(sink.is_finite());
+    assert!(maps >= 2_000, "maps built {maps}");
+    assert!(faulty >= 3_000, "faulty cycles {faulty}");
+    assert!(ok >= 2_000, "laser ok cycles {ok}");
+    assert_eq!(n, 0, "the step allocated {n} times");
+}

@@ -791,6 +791,13 @@ impl Driver {
         self.last_publish_ns
     }
 
+    /// The stall limit \[ns\]: no complete scan for this long while
+    /// streaming is a stall fault (`stall_periods` periods of the sensor's
+    /// PP scan period, 25 ms before the first PP).
+    pub fn stall_limit_ns(&self) -> u64 {
+        self.stall_ns()
+    }
+
     /// The driver's one step: reacts to `ev` at host time `now_ns`
     /// (CLOCK_MONOTONIC) and acts through `link`, publishing the verified,
     /// acquisition-stamped scans (paper §4.1) that feed Eq. (7)–(8) and

@@ -11,7 +11,11 @@
 //!   with backoff. One step function, [`driver::Driver::step`].
 //! * [`timesync`] — sensor-to-host clock offset (TM1 midpoints) and drift
 //!   (arrival envelope), so every scan carries its acquisition time.
+//! * [`output`] — what the process publishes: the `LaserScan` sample of a
+//!   scan and the health sample's fault bits.
 //! * [`port`] — the thin I/O shell on a `serialport` device.
+//! * [`inproc`] — the same driver and shell decisions on an in-memory line
+//!   to a pure device model (the in-process flight's Hokuyo emulator).
 //! * [`pty`] — a pseudo-terminal for device emulators (used by `sim`).
 //!
 //! Everything but [`port`] and [`pty`] is pure: no I/O, no clock, no
@@ -19,6 +23,8 @@
 
 pub mod codec;
 pub mod driver;
+pub mod inproc;
+pub mod output;
 pub mod port;
 pub mod pty;
 pub mod timesync;

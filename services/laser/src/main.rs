@@ -1,9 +1,11 @@
 //! `haptop-laser`: the Hokuyo UTM-30LN driver process.
 //!
 //! Runs [`laser::driver::Driver`] on the serial device through
-//! [`laser::port::run`], publishes every verified scan as
-//! `ipc_types::LaserScan` (`t_ns` = host acquisition time) and a
-//! `ServiceHealth` at 5 Hz.
+//! [`laser::port::run`], publishes every verified scan as the
+//! `ipc_types::LaserScan` that [`laser::output::fill_laser_scan`] builds
+//! (`t_ns` = host acquisition time), notifies `LASER_SCAN_READY`, and
+//! publishes a `ServiceHealth` at 5 Hz with the fault bits of
+//! [`laser::output::DeviceHealth`]. The decisions are the library's.
 //!
 //! ```text
 //! haptop-laser --device /dev/ttyACM0 --domain uav
@@ -20,8 +22,9 @@ use haptop_runtime::WakeNotifier;
 use haptop_runtime::{
     health::LoopStats, ipc::Pub, now_ns, open_node, periodic::Tick, rt, shutdown, HEALTH_PERIOD_NS,
 };
-use ipc_types::{fault, service_by_name, LaserScan, ServiceHealth, LASER_SCAN_READY, MAX_BEAMS};
-use laser::driver::{Driver, DriverParams, DriverState, StampedScan};
+use ipc_types::{service_by_name, LaserScan, ServiceHealth, LASER_SCAN_READY};
+use laser::driver::{Driver, DriverParams, StampedScan};
+use laser::output::{fill_laser_scan, DeviceHealth};
 use laser::port::{run, PortHooks, PortOptions};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -108,13 +111,6 @@ fn config_schema() -> Schema<LaserConfig> {
         .check(DriverParams::SECTION, |c| c.driver.validate())
 }
 
-/// `LaserScan::rx_delay_us`: the host receipt of the scan's last byte after
-/// its acquisition stamp \[µs\], saturated to the field (0 when the receipt
-/// is not after the stamp: unknown).
-fn rx_delay_us(t_acq_ns: u64, t_rx_ns: u64) -> u32 {
-    (t_rx_ns.saturating_sub(t_acq_ns) / 1_000).min(u32::MAX as u64) as u32
-}
-
 /// Publishes scans and the health sample.
 struct Shell {
     scans: Pub<LaserScan>,
@@ -128,7 +124,7 @@ struct Shell {
     period_ns: u64,
     last_rx_ns: u64,
     next_health_ns: u64,
-    faults_seen: u64,
+    device: DeviceHealth,
     publish_errors: u64,
     /// systemd READY=1 (sent at construction, ports open) and WATCHDOG=1.
     notifier: haptop_runtime::notify::Notifier,
@@ -137,15 +133,7 @@ struct Shell {
 impl PortHooks for Shell {
     fn on_scan(&mut self, s: &StampedScan) {
         let m = &mut self.sample;
-        m.t_ns = s.t_acq_ns;
-        m.sensor_t_ms = s.sensor_t_ms;
-        m.angle_min_rad = s.angle_min_rad;
-        m.angle_increment_rad = s.angle_increment_rad;
-        let n = (s.n_ranges as usize).min(MAX_BEAMS);
-        m.n_ranges = n as u32;
-        m.rx_delay_us = rx_delay_us(s.t_acq_ns, s.t_rx_ns);
-        m.ranges_mm[..n].copy_from_slice(&s.ranges_mm[..n]);
-        m.ranges_mm[n..].fill(0);
+        fill_laser_scan(s, m);
         if self.scans.publish_stamped(m).is_err() {
             self.publish_errors += 1;
         } else if let Some(w) = self.ready.as_mut() {
@@ -175,14 +163,7 @@ impl PortHooks for Shell {
             return;
         }
         self.next_health_ns = now + HEALTH_PERIOD_NS;
-        let faults = driver.counters().faults();
-        let stale = driver.state() != DriverState::Streaming
-            || now.saturating_sub(driver.last_publish_ns()) > 3 * self.period_ns;
-        let mut bits = 0;
-        if stale || faults > self.faults_seen {
-            bits |= fault::DEVICE_STALE;
-        }
-        self.faults_seen = faults;
+        let bits = self.device.fault_bits(driver, now);
         self.stats.record_faults(bits);
         self.stats.fill(&mut self.health, now);
         if let Some(h) = self.health_pub.as_mut() {
@@ -270,7 +251,7 @@ fn main() -> ExitCode {
         period_ns: spec.period_us * 1000,
         last_rx_ns: 0,
         next_health_ns: start,
-        faults_seen: 0,
+        device: DeviceHealth::new(),
         publish_errors: 0,
         notifier: haptop_runtime::notify::Notifier::from_env("laser", start),
     };
@@ -297,20 +278,4 @@ fn main() -> ExitCode {
         shell.publish_errors
     );
     ExitCode::SUCCESS
-}
-
-#[cfg(test)]
-mod tests {
-    use super::rx_delay_us;
-
-    #[test]
-    fn rx_delay_is_the_receipt_after_the_acquisition_in_microseconds() {
-        // a UTM-30LN scan: step 0 acquired, last byte in 20.4567 ms later
-        assert_eq!(rx_delay_us(1_000_000_000, 1_020_456_700), 20_456);
-        // a receipt not after the stamp (a clock mapping glitch): unknown
-        assert_eq!(rx_delay_us(2_000, 1_000), 0);
-        assert_eq!(rx_delay_us(5, 5), 0);
-        // saturated to the field, never wrapped
-        assert_eq!(rx_delay_us(0, u64::MAX), u32::MAX);
-    }
 }

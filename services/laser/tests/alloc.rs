@@ -67,3 +67,39 @@ fn the_driver_streaming_path_allocates_nothing() {
     assert_eq!(drv.counters().faults(), 0);
     assert_eq!(allocs, 0, "allocations while streaming 399 scans");
 }
+
+#[test]
+fn the_in_process_line_allocates_nothing_while_streaming() {
+    use common::Hokuyo;
+    use laser::inproc::InProcessPort;
+    use laser::output::DeviceHealth;
+    const MS: u64 = 1_000_000;
+    let mut drv = Driver::new(DriverParams::default());
+    let mut port = InProcessPort::new(2 * MS);
+    let mut dev = Hokuyo::new();
+    let mut health = DeviceHealth::new();
+    let mut t = 1_000 * MS;
+    // connect and warm up
+    for _ in 0..500 {
+        t += MS;
+        port.cycle(&mut drv, &mut dev, t);
+    }
+    assert_eq!(drv.state(), DriverState::Streaming);
+    let before = port.published();
+    let mut events = 0u64;
+    let mut bits = 0u32;
+    let allocs = count_allocations(|| {
+        for k in 0..10_000u64 {
+            t += MS;
+            events += u64::from(port.cycle(&mut drv, &mut dev, t));
+            if k % 200 == 0 {
+                bits |= health.fault_bits(&drv, t);
+            }
+        }
+    });
+    let n = port.published() - before;
+    assert!((398..=401).contains(&n), "{n} scans in 10 s");
+    assert_eq!(events, n);
+    assert_eq!((drv.counters().faults(), bits), (0, 0));
+    assert_eq!(allocs, 0, "allocations while streaming {n} scans in memory");
+}
