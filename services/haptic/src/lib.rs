@@ -16,16 +16,26 @@
 //! ramped in from zero at start. Everything here is pure: no I/O, no clock, no
 //! thread, and no heap allocation after [`HapticLoop::new`].
 //!
+//! [`HapticCycle::step`] is the haptic process's whole cycle around that loop:
+//! the inputs with their ages ([`HapticInputs`]) in, the samples to publish
+//! ([`HapticStepOut`]) out, with every freshness and plausibility rule, the
+//! failure table's fallbacks, the (re-)anchoring of (3) and the fault bits.
+//! The process shell and the in-process flight call exactly this step.
+//!
 //! Frames: NED world; the joystick frame is world-aligned through the diagonal
 //! K_m, so +z of the handle is "down" and gravity pulls the handle toward +z.
 
 mod control;
+mod cycle;
 mod godobject;
 mod mapping;
 mod membrane;
 mod params;
 
 pub use control::local_control_force;
+pub use cycle::{
+    obstacle_map_ok, HapticCycle, HapticInputs, HapticStepOut, DEVICE_RAMP_RESET_NS, PERIOD_S,
+};
 pub use godobject::{GodObject, ProxyOut, MAX_FEATURES, MAX_SEGMENTS, PROXY_EPS_M};
 pub use mapping::{
     dpsi_m_dq, psi_m, sphere_clamp, sphere_clamp_rate, MapOut, Mapping, SPHERE_TOL_M,

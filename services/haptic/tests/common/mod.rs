@@ -3,6 +3,8 @@
 
 use haptic::{HapticInput, HapticLoop, HapticOutput, HapticParams};
 
+pub mod samples;
+
 pub const DT: f64 = 1e-3;
 
 /// A Hokuyo-like 1081-beam, 270° scan from `origin` (world x-y) against
