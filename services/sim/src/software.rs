@@ -42,7 +42,11 @@ use ipc_types::{
     LinkState, Mode, ObstacleMap, ObstacleVelocity, Stamped, SupervisorState,
     TrajectorySetpoint, VehicleState, SERVICES,
 };
+use link::step::{GsLinkInputs, GsLinkState, Received, UavLinkInputs, UavLinkState};
+use link::wire::{Header, Kind, MapMsg};
 use std::collections::VecDeque;
+
+use haptop_runtime::health::HEALTH_PERIOD_NS;
 
 /// Number of processes.
 pub const N: usize = failsafe::N;
@@ -128,7 +132,7 @@ struct Wire<T> {
     q: VecDeque<(u64, T)>,
 }
 
-impl<T: Copy> Wire<T> {
+impl<T: Clone> Wire<T> {
     fn new() -> Self {
         Self {
             q: VecDeque::with_capacity(64),
@@ -144,12 +148,8 @@ impl<T: Copy> Wire<T> {
     /// superseded, as on a latest-sample topic).
     fn recv(&mut self, now_ns: u64) -> Option<T> {
         let mut got = None;
-        while let Some(&(t, m)) = self.q.front() {
-            if t > now_ns {
-                break;
-            }
-            got = Some(m);
-            self.q.pop_front();
+        while self.q.front().is_some_and(|(t, _)| *t <= now_ns) {
+            got = self.q.pop_front().map(|(_, m)| m);
         }
         got
     }
@@ -173,27 +173,6 @@ impl ScanSource for LiveScan {
     fn scan(&mut self, _step0_ns: u64, _sensor_ms: u32, out_mm: &mut [u32; N_STEPS]) {
         self.model
             .scan(&self.world, self.t_s, self.x_m, self.q_wxyz, out_mm);
-    }
-}
-
-/// The serial line between the emulated sensor and the driver: what the
-/// driver writes reaches the sensor in the same instant, what the sensor
-/// answers reaches the driver at its next read.
-struct LaserLine {
-    to_sensor: Vec<u8>,
-    published: Option<laser::driver::StampedScan>,
-    closed: bool,
-}
-
-impl laser::driver::Link for LaserLine {
-    fn send(&mut self, bytes: &[u8]) {
-        self.to_sensor.extend_from_slice(bytes);
-    }
-    fn publish(&mut self, scan: &laser::driver::StampedScan) {
-        self.published = Some(scan.clone());
-    }
-    fn close(&mut self) {
-        self.closed = true;
     }
 }
 
@@ -251,11 +230,14 @@ pub struct GroundBus {
 
 /// The services' states: `None` while the process is not running.
 pub struct States {
-    pub haptic: Option<haptic::cycle::HapticCycle>,
-    pub laser: Option<laser::driver::Driver>,
-    pub avoidance: Option<avoidance::step::AvoidanceState>,
-    pub trajectory: Option<trajectory::cycle::TrajState>,
-    pub controller: Option<controller::service::CtrlState>,
+    pub haptic: Option<haptic::HapticCycle>,
+    /// The driver and its port (the process's serial line, in memory).
+    pub laser: Option<(laser::driver::Driver, laser::inproc::InProcessPort)>,
+    pub avoidance: Option<avoidance::AvoidanceState>,
+    pub trajectory: Option<trajectory::TrajState>,
+    pub controller: Option<controller::CtrlState>,
+    pub gs_link: Option<link::step::GsLinkState>,
+    pub uav_link: Option<link::step::UavLinkState>,
 }
 
 /// Which samples of a topic the supervisor has seen: `ProcObs::output_t_ns`
@@ -288,21 +270,20 @@ pub struct Software {
     pub st: States,
     pub life: [Life; N],
     emu: Emulator<LiveScan>,
-    line: LaserLine,
     laser_health_t_ns: u64,
     // the WiFi link
-    up: Wire<JoystickSetpoint>,
-    down_setpoint: Wire<TrajectorySetpoint>,
-    down_vehicle: Wire<VehicleState>,
-    down_supervisor: Wire<SupervisorState>,
-    down_map: Wire<ObstacleMap>,
-    /// Newest message each end received from its peer \[ns\].
-    gs_heard_ns: u64,
-    uav_heard_ns: u64,
-    /// `ObstacleMap.seq` last sent down.
-    map_sent_seq: u64,
-    /// `JoystickSetpoint.seq` last sent up.
-    joy_sent_seq: u64,
+    up: Wire<(Header, JoystickSetpoint)>,
+    down_setpoint: Wire<(Header, TrajectorySetpoint)>,
+    down_vehicle: Wire<(Header, VehicleState)>,
+    down_supervisor: Wire<(Header, SupervisorState)>,
+    down_map: Wire<(Header, MapMsg)>,
+    /// Link sequence numbers of each stream \[up, vehicle, trajectory,
+    /// supervisor, map\], and the session of each end (a restarted end is
+    /// a new session, as a new process draws a new one).
+    link_seq: [u64; 5],
+    sessions: u64,
+    gs_session: u64,
+    uav_session: u64,
     link_down_until_ns: u64,
     // the supervisor
     fs: Failsafe,
@@ -359,24 +340,21 @@ impl Software {
                 avoidance: None,
                 trajectory: None,
                 controller: None,
+                gs_link: None,
+                uav_link: None,
             },
             life: [Life::Starting { at_ns: now_ns }; N],
             emu,
-            line: LaserLine {
-                to_sensor: Vec::with_capacity(256),
-                published: None,
-                closed: false,
-            },
             laser_health_t_ns: 0,
             up: Wire::new(),
             down_setpoint: Wire::new(),
             down_vehicle: Wire::new(),
             down_supervisor: Wire::new(),
             down_map: Wire::new(),
-            gs_heard_ns: 0,
-            uav_heard_ns: 0,
-            map_sent_seq: 0,
-            joy_sent_seq: 0,
+            link_seq: [0; 5],
+            sessions: 0,
+            gs_session: 0,
+            uav_session: 0,
             link_down_until_ns: 0,
             fs: Failsafe::new(now_ns, Limits::default(), [true; N]),
             fs_events: Vec::with_capacity(32),
@@ -402,22 +380,47 @@ impl Software {
         let now = self.now_ns;
         match i as u32 {
             svc::HAPTIC => {
-                self.st.haptic = Some(haptic::cycle::HapticCycle::restore(
+                self.st.haptic = Some(haptic::HapticCycle::restore(
                     self.p.haptic,
                     self.g.vehicle.aged(now),
                 ))
             }
-            svc::LASER => self.st.laser = Some(laser::driver::Driver::new(self.p.laser_driver)),
+            svc::LASER => {
+                self.st.laser = Some((
+                    laser::driver::Driver::new(self.p.laser_driver),
+                    // the process's read timeout: its shell cycle
+                    laser::inproc::InProcessPort::new(
+                        laser::port::PortOptions::default().read_timeout_ms * MS_NS,
+                    ),
+                ))
+            }
             svc::AVOIDANCE => {
-                self.st.avoidance = Some(avoidance::step::AvoidanceState::new(self.p.avoidance))
+                self.st.avoidance = Some(avoidance::AvoidanceState::new(self.p.avoidance))
             }
             svc::TRAJECTORY => {
                 // A crashed generator's history is not delivered by iceoryx2
                 // (0.10): it starts at the vehicle's position.
-                self.st.trajectory = Some(trajectory::cycle::TrajState::new(self.p.trajectory))
+                self.st.trajectory = Some(trajectory::TrajState::new(self.p.trajectory))
             }
             svc::CONTROLLER => {
-                self.st.controller = controller::service::CtrlState::new(self.p.controller).ok()
+                self.st.controller = controller::CtrlState::new(self.p.controller).ok()
+            }
+            svc::GS_LINK => {
+                self.sessions += 1;
+                self.gs_session = self.sessions;
+                self.st.gs_link = Some(GsLinkState::new(
+                    self.gs_session,
+                    link::shell::min_interval_ns(self.hop.setpoint_rate_hz),
+                ))
+            }
+            svc::UAV_LINK => {
+                self.sessions += 1;
+                self.uav_session = self.sessions;
+                self.st.uav_link = Some(UavLinkState::new(
+                    self.uav_session,
+                    link::shell::min_interval_ns(self.hop.feedback_rate_hz),
+                    link::shell::min_interval_ns(self.hop.map_rate_hz),
+                ))
             }
             _ => {}
         }
@@ -437,6 +440,8 @@ impl Software {
             svc::AVOIDANCE => self.st.avoidance = None,
             svc::TRAJECTORY => self.st.trajectory = None,
             svc::CONTROLLER => self.st.controller = None,
+            svc::GS_LINK => self.st.gs_link = None,
+            svc::UAV_LINK => self.st.uav_link = None,
             _ => {}
         }
         self.life[i] = Life::Dead;
@@ -531,10 +536,12 @@ impl Software {
         let period = |s: u32| SERVICES[ix(s)].period_us;
 
         // ---- ground CPU: haptic 1 kHz, gs-link
-        self.gs_link_receive(now);
+        if self.runs(ix(svc::GS_LINK)) {
+            self.gs_link_receive(now);
+        }
         if self.runs(ix(svc::HAPTIC)) {
             if let Some(h) = self.st.haptic.as_mut() {
-                let inp = haptic::cycle::HapticInputs {
+                let inp = haptic::HapticInputs {
                     device: self.g.device.aged(now),
                     setpoint: self.g.setpoint.aged(now),
                     vehicle: self.g.vehicle.aged(now),
@@ -551,18 +558,22 @@ impl Software {
         }
         if self.runs(ix(svc::GS_LINK)) {
             self.gs_link_send(now, k);
+        } else {
+            self.gs_link_drop(now);
         }
 
         // ---- vehicle CPU, in priority order
         let uav_runs = self.runs(ix(svc::UAV_LINK));
         if uav_runs {
             self.uav_link_receive(now);
+        } else {
+            let _ = self.up.recv(now); // nobody listens: lost
         }
         let mut target = None;
         if every(period(svc::CONTROLLER)) {
             target = self.controller_cycle(now);
         }
-        if every(period(svc::TRAJECTORY)) && self.trajectory_cycle(now, trajectory::cycle::Cycle::Periodic { due_ns: now }) {
+        if every(period(svc::TRAJECTORY)) && self.trajectory_cycle(now, trajectory::Cycle::Periodic { due_ns: now }) {
             // a mode change wakes the controller at once
             if let Some(t) = self.controller_cycle(now) {
                 target = Some(t);
@@ -582,7 +593,7 @@ impl Software {
         // ---- the supervisor
         if (now - T0_NS).is_multiple_of(limits::CHECK_PERIOD_NS) && self.supervise(now) {
             // SUPERVISOR_MODE_CHANGED wakes the generator, which wakes the controller
-            if self.trajectory_cycle(now, trajectory::cycle::Cycle::Event) {
+            if self.trajectory_cycle(now, trajectory::Cycle::Event) {
                 if let Some(t) = self.controller_cycle(now) {
                     target = Some(t);
                 }
@@ -604,10 +615,10 @@ impl Software {
                 .is_none_or(|t| now.saturating_sub(t) > limit)
         };
         let c = self.st.controller.as_mut()?;
-        let inp = controller::service::CtrlInputs {
+        let inp = controller::CtrlInputs {
             setpoint: self.v.setpoint.aged(now),
             vehicle: self.v.vehicle.aged(now),
-            autopilot: Some(controller::service::AutopilotLink { lost }),
+            autopilot: Some(controller::AutopilotLink { lost }),
         };
         let o = c.step(&inp, now);
         self.v.command.publish(o.command, now);
@@ -620,14 +631,14 @@ impl Software {
     }
 
     /// Returns whether the setpoint's mode changed.
-    fn trajectory_cycle(&mut self, now: u64, kind: trajectory::cycle::Cycle) -> bool {
+    fn trajectory_cycle(&mut self, now: u64, kind: trajectory::Cycle) -> bool {
         if !self.runs(ix(svc::TRAJECTORY)) {
             return false;
         }
         let Some(t) = self.st.trajectory.as_mut() else {
             return false;
         };
-        let inp = trajectory::cycle::TrajInputs {
+        let inp = trajectory::TrajInputs {
             joystick: self.v.joystick.aged(now),
             avoidance: self.v.obstacle.aged(now),
             vehicle: self.v.vehicle.aged(now),
@@ -647,7 +658,7 @@ impl Software {
         let Some(a) = self.st.avoidance.as_mut() else {
             return;
         };
-        let inp = avoidance::step::AvoidanceInputs {
+        let inp = avoidance::AvoidanceInputs {
             scan: self.v.scan.aged(now),
             vehicle: self.v.vehicle.aged(now),
             setpoint: self.v.setpoint.aged(now),
@@ -661,78 +672,45 @@ impl Software {
         }
     }
 
-    /// The emulated Hokuyo and the driver across their serial line; returns
-    /// whether a scan was published.
+    /// The laser driver's shell cycle: the driver and the emulated Hokuyo
+    /// across their in-memory serial line (`laser::inproc`, the same
+    /// decisions as the process's port loop); returns whether a scan was
+    /// published (its `LASER_SCAN_READY` wakes avoidance).
     fn laser_cycle(&mut self, now: u64, t_world_s: f64) -> bool {
         let runs = self.runs(ix(svc::LASER));
-        let s = self.emu.source_mut();
-        s.t_s = t_world_s;
-        let Some(d) = self.st.laser.as_mut().filter(|_| runs) else {
+        self.emu.source_mut().t_s = t_world_s;
+        let Some((d, port)) = self.st.laser.as_mut().filter(|_| runs) else {
             // nobody reads the line: what the sensor sends is lost
             let _ = self.emu.poll(now);
             return false;
         };
-        use laser::driver::Event as E;
-        self.line.published = None;
-        if d.wants_open(now) {
-            if self.emu.link_up(now) {
-                self.line.closed = false;
-                d.step(E::Opened, now, &mut self.line);
-            } else {
-                d.step(E::OpenFailed, now, &mut self.line);
-            }
-        }
-        if d.port_open() {
-            if !self.emu.link_up(now) {
-                d.step(E::IoError, now, &mut self.line);
-            } else {
-                let mut fed = false;
-                while !self.line.to_sensor.is_empty() {
-                    let cmd = std::mem::take(&mut self.line.to_sensor);
-                    let reply = self.emu.input(&cmd, now);
-                    if !reply.is_empty() {
-                        d.step(E::Bytes(reply), now, &mut self.line);
-                        fed = true;
-                    }
-                    let mut back = cmd;
-                    back.clear();
-                    if self.line.to_sensor.is_empty() {
-                        self.line.to_sensor = back;
-                        break;
-                    }
-                }
-                let streamed = self.emu.poll(now);
-                if !streamed.is_empty() {
-                    d.step(E::Bytes(streamed), now, &mut self.line);
-                    fed = true;
-                }
-                if !fed {
-                    d.step(E::Tick, now, &mut self.line);
-                }
-            }
-        } else {
-            let _ = self.emu.poll(now);
-        }
-        // the driver's health sample at 5 Hz: the supervisor's evidence that it runs
-        if now.saturating_sub(self.laser_health_t_ns) >= runtime_health_period_ns() {
+        let n = port.cycle(d, &mut self.emu, now);
+        // its health sample (5 Hz) is the supervisor's evidence that it runs
+        if now.saturating_sub(self.laser_health_t_ns) >= HEALTH_PERIOD_NS {
             self.laser_health_t_ns = now;
         }
-        match self.line.published.take() {
-            Some(scan) => {
-                let mut m = LaserScan::default();
-                laser::scan_sample(&scan, &mut m);
-                self.v.scan.publish_stamped(m);
+        match port.latest() {
+            Some(scan) if n > 0 => {
+                self.v.scan.publish_stamped(*scan);
                 true
             }
-            None => false,
+            _ => false,
         }
     }
 }
 
-/// The runtime's health period (5 Hz).
-fn runtime_health_period_ns() -> u64 {
-    200 * MS_NS
+impl<S: ScanSource> laser::inproc::Device for Emulator<S> {
+    fn input(&mut self, bytes: &[u8], t_ns: u64) -> &[u8] {
+        Emulator::input(self, bytes, t_ns)
+    }
+    fn poll(&mut self, t_ns: u64) -> &[u8] {
+        Emulator::poll(self, t_ns)
+    }
+    fn connected(&self, t_ns: u64) -> bool {
+        self.link_up(t_ns)
+    }
 }
+
 
 impl Software {
     /// One check of the supervisor: observations from the topics and the
@@ -830,5 +808,150 @@ impl Software {
     pub fn producing(&self) -> bool {
         let fresh = |t: Option<u64>| t.is_some_and(|t| self.now_ns.saturating_sub(t) <= 100 * MS_NS);
         fresh(self.v.joystick.t_ns()) && fresh(self.v.setpoint.t_ns()) && fresh(self.v.command.t_ns())
+    }
+}
+
+/// The link ends: each message crosses the modelled WiFi with its link
+/// header, and each end judges what arrives with its own step
+/// (`link::step`). Both hosts share one clock here: the offset is 0.
+impl Software {
+    fn header(&mut self, stream: usize, kind: Kind, session: u64) -> Header {
+        self.link_seq[stream] += 1;
+        Header {
+            kind,
+            session,
+            seq: self.link_seq[stream],
+            send_ns: self.now_ns,
+        }
+    }
+
+    fn arrive_ns(&self) -> Option<u64> {
+        self.link_up().then_some(self.now_ns + self.hop.link_delay_ns)
+    }
+
+    /// gs-link's tick: the setpoint to send up, and its link health.
+    fn gs_link_send(&mut self, now: u64, k: u64) {
+        let Some(gs) = self.st.gs_link.as_mut() else {
+            return;
+        };
+        let out = gs.step(
+            &GsLinkInputs {
+                setpoint: self.g.joystick.aged(now),
+            },
+            now,
+        );
+        if k.is_multiple_of(SERVICES[ix(svc::GS_LINK)].period_us / 1_000) {
+            let mut ls = LinkState::default();
+            gs.monitor.fill(now, &mut ls);
+            self.g.link.publish(ls, now);
+        }
+        if let (Some(sp), Some(at)) = (out.setpoint, self.arrive_ns()) {
+            let h = self.header(0, Kind::Setpoint, self.gs_session);
+            self.up.send(at, (h, sp));
+        }
+    }
+
+    /// gs-link receives the feedback that arrived and publishes it.
+    fn gs_link_receive(&mut self, now: u64) {
+        let Some(gs) = self.st.gs_link.as_mut() else {
+            return;
+        };
+        if let Some((h, v)) = self.down_vehicle.recv(now) {
+            if let Ok(v) = gs.on_vehicle_state(&Received { header: h, body: &v, rx_ns: now }, Some(0), now) {
+                self.g.vehicle.publish_stamped(v);
+            }
+        }
+        if let Some((h, t)) = self.down_setpoint.recv(now) {
+            if let Ok(t) = gs.on_trajectory(&Received { header: h, body: &t, rx_ns: now }, Some(0), now) {
+                self.g.setpoint.publish_stamped(t);
+            }
+        }
+        if let Some((h, s)) = self.down_supervisor.recv(now) {
+            if let Ok(s) = gs.on_supervisor(&Received { header: h, body: &s, rx_ns: now }, Some(0), now) {
+                self.g.supervisor.publish_stamped(s);
+            }
+        }
+        if let Some((h, m)) = self.down_map.recv(now) {
+            if let Ok(m) = gs.on_map(&Received { header: h, body: &m, rx_ns: now }, Some(0), now) {
+                let m = *m;
+                self.g.map.publish_stamped(m);
+            }
+        }
+    }
+
+    /// A ground end that does not run loses what arrives.
+    fn gs_link_drop(&mut self, now: u64) {
+        let _ = self.down_vehicle.recv(now);
+        let _ = self.down_setpoint.recv(now);
+        let _ = self.down_supervisor.recv(now);
+        let _ = self.down_map.recv(now);
+    }
+
+    /// uav-link receives the setpoints that arrived and publishes them
+    /// stamped with their arrival.
+    fn uav_link_receive(&mut self, now: u64) {
+        let Some(uav) = self.st.uav_link.as_mut() else {
+            return;
+        };
+        if let Some((h, sp)) = self.up.recv(now) {
+            let rx = Received {
+                header: h,
+                body: &sp,
+                rx_ns: now,
+            };
+            if let Ok(sp) = uav.on_setpoint(&rx, Some(0), now) {
+                self.v.joystick.publish_stamped(sp);
+                self.joy_since_check.rotate_left(1);
+                self.joy_since_check[3] = Some(Joy {
+                    t_ns: sp.t_ns,
+                    device_ok: sp.device_ok != 0,
+                    in_sphere: sp.in_sphere != 0,
+                    plausible: haptop_runtime::checks::joystick_setpoint_ok(&sp),
+                });
+            }
+        }
+    }
+
+    /// uav-link's tick: the feedback and the map to send down, and its link
+    /// health.
+    fn uav_link_send(&mut self, now: u64, k: u64) {
+        let Some(uav) = self.st.uav_link.as_mut() else {
+            return;
+        };
+        let out = uav.step(
+            &UavLinkInputs {
+                vehicle_state: self.v.vehicle.aged(now),
+                trajectory: self.v.setpoint.aged(now),
+                supervisor: self.v.supervisor.aged(now),
+                map: self.v.map.aged(now),
+            },
+            now,
+        );
+        let (vs, tr, su, map) = (out.vehicle_state, out.trajectory, out.supervisor, out.map.copied());
+        if k.is_multiple_of(SERVICES[ix(svc::UAV_LINK)].period_us / 1_000) {
+            let mut ls = LinkState::default();
+            uav.monitor.fill(now, &mut ls);
+            self.v.link.publish(ls, now);
+        }
+        let Some(at) = self.arrive_ns() else {
+            return;
+        };
+        let s = self.uav_session;
+        if let Some(v) = vs {
+            let h = self.header(1, Kind::VehicleState, s);
+            self.down_vehicle.send(at, (h, v));
+        }
+        if let Some(t) = tr {
+            let h = self.header(2, Kind::Trajectory, s);
+            self.down_setpoint.send(at, (h, t));
+        }
+        if let Some(x) = su {
+            let h = self.header(3, Kind::Supervisor, s);
+            self.down_supervisor.send(at, (h, x));
+        }
+        if let Some(m) = map {
+            let h = self.header(4, Kind::Map, s);
+            self.down_map.send(at, (h, m));
+        }
     }
 }
