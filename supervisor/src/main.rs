@@ -1,6 +1,7 @@
 //! `haptop`: the one front command (DESIGN.md, "One front command").
 
 mod bench;
+mod campaign_cmd;
 mod config_cmd;
 mod control;
 mod devices;
@@ -97,6 +98,9 @@ enum Cmd {
         #[arg(long)]
         record: bool,
     },
+    /// Fly N random worlds of the documented classes in process and judge
+    /// the vehicle's clearance against r_u (exit 1 on any collision).
+    Campaign(campaign_cmd::CampaignArgs),
     /// Serve an emulated device (the Hokuyo or the autopilot) on a
     /// pseudo-terminal for bench tests of any client.
     Emulate(emulate::EmulateArgs),
@@ -244,6 +248,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 )
             }
         }
+        Cmd::Campaign(a) => campaign_cmd::run(a),
         Cmd::Emulate(a) => emulate::run(a),
         Cmd::Status(a) => control::status_main(a),
         Cmd::Restart(a) => control::restart_main(a),
