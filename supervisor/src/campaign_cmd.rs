@@ -183,9 +183,12 @@ pub fn run(a: CampaignArgs) -> Result<ExitCode> {
     })
 }
 
+/// The summary on stdout (a closed pipe, as `| head`, is no error).
 fn print_summary(s: &report::CampaignSummary, out: &std::path::Path) {
-    println!(
-        "campaign seed {}: {} worlds{} in {:.1} s ({:.2} worlds/s on {} threads, {:.0}x real time per core)",
+    let mut o = std::io::stdout().lock();
+    let _ = writeln!(
+        o,
+        "campaign seed {}: {} worlds{} in {:.1} s ({:.2} worlds/s on {} threads; {:.0}x real time per core, the threads got {:.0} % of a core each)",
         s.seed,
         s.worlds,
         if s.interrupted {
@@ -196,28 +199,34 @@ fn print_summary(s: &report::CampaignSummary, out: &std::path::Path) {
         s.wall_time_s,
         s.worlds_per_s,
         s.jobs,
-        s.real_time_per_core
+        s.real_time_per_core,
+        100.0 * s.cpu_share
     );
-    println!(
+    let _ = writeln!(
+        o,
         "  collisions {} of {} (vehicle clearance < r_u = {} m); setpoint within r_u in {}",
         s.collisions, s.worlds, s.limits.r_u_m, s.setpoint_inside_r_u
     );
     let d = &s.clearance_distribution_m;
     let sd = &s.setpoint_clearance_distribution_m;
-    println!(
+    let _ = writeln!(
+        o,
         "  vehicle clearance  min {:.3}  p1 {:.3}  p5 {:.3}  p50 {:.3} m",
         d.p0, d.p1, d.p5, d.p50
     );
-    println!(
+    let _ = writeln!(
+        o,
         "  setpoint clearance min {:.3}  p1 {:.3}  p5 {:.3}  p50 {:.3} m",
         sd.p0, sd.p1, sd.p5, sd.p50
     );
-    println!(
+    let _ = writeln!(
+        o,
         "  {:<11} {:>6} {:>10} {:>12} {:>9} {:>12}",
         "class", "worlds", "collisions", "min clear m", "p50 m", "min x_d m"
     );
     for (name, c) in &s.classes {
-        println!(
+        let _ = writeln!(
+            o,
             "  {:<11} {:>6} {:>10} {:>12.3} {:>9.3} {:>12.3}",
             name,
             c.worlds,
@@ -228,7 +237,8 @@ fn print_summary(s: &report::CampaignSummary, out: &std::path::Path) {
         );
     }
     for w in s.worst.iter().take(5) {
-        println!(
+        let _ = writeln!(
+            o,
             "  worst {:>2}: {:.3} m ({}{}) {}",
             w.rank,
             w.min_clearance_m,
@@ -238,12 +248,13 @@ fn print_summary(s: &report::CampaignSummary, out: &std::path::Path) {
         );
     }
     if let Some(w) = s.worst.first() {
-        println!(
+        let _ = writeln!(
+            o,
             "  fly one again: haptop sim {} --in-process",
             out.join(&w.file).display()
         );
     }
-    println!("summary: {}", out.join("summary.json").display());
+    let _ = writeln!(o, "summary: {}", out.join("summary.json").display());
 }
 
 #[cfg(test)]

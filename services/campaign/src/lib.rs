@@ -18,7 +18,7 @@ pub use gen::{generate, to_toml, world_seed, Class, GeneratedWorld};
 
 use serde::Serialize;
 use sim::flight::FlightParams;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -150,8 +150,11 @@ pub struct Outcome {
     pub interrupted: bool,
     /// Wall time of the whole run \[s\].
     pub wall_s: f64,
-    /// Time the threads spent flying (summed over threads) \[s\].
+    /// Wall time the threads spent flying (summed over threads) \[s\].
     pub busy_s: f64,
+    /// CPU time the threads spent flying (summed over threads) \[s\]: on a
+    /// loaded machine less than `busy_s`.
+    pub cpu_s: f64,
 }
 
 impl Outcome {
@@ -159,6 +162,20 @@ impl Outcome {
     pub fn done(&self) -> usize {
         self.results.len() + self.errors.len()
     }
+}
+
+/// CPU time of the calling thread \[ns\] (`CLOCK_THREAD_CPUTIME_ID`; 0 if
+/// the clock cannot be read).
+pub fn thread_cpu_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime(2) writes the timespec it is given.
+    if unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) } != 0 {
+        return 0;
+    }
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
 /// The number of cores (the default for `--jobs`).
@@ -225,11 +242,13 @@ pub fn run(
 ) -> Outcome {
     let jobs = if jobs == 0 { default_jobs() } else { jobs };
     let t0 = Instant::now();
-    let busy_ns = AtomicUsize::new(0);
+    let busy_ns = AtomicU64::new(0);
+    let cpu_ns = AtomicU64::new(0);
     let fly = |i: usize| {
-        let t = Instant::now();
+        let (t, c) = (Instant::now(), thread_cpu_ns());
         let r = fly_world(i, plan.class_of(i), plan.seed_of(i), params);
-        busy_ns.fetch_add(t.elapsed().as_nanos() as usize, Ordering::Relaxed);
+        busy_ns.fetch_add(t.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        cpu_ns.fetch_add(thread_cpu_ns().saturating_sub(c), Ordering::Relaxed);
         r
     };
     let mut tick = |o: &[Option<Result<WorldResult, WorldError>>], _live: usize| {
@@ -272,6 +291,7 @@ pub fn run(
         interrupted: missing,
         wall_s: t0.elapsed().as_secs_f64(),
         busy_s: busy_ns.load(Ordering::Relaxed) as f64 * 1e-9,
+        cpu_s: cpu_ns.load(Ordering::Relaxed) as f64 * 1e-9,
     }
 }
 

@@ -87,9 +87,14 @@ pub struct CampaignSummary {
     pub jobs: usize,
     /// Flight time summed over the worlds \[s\].
     pub flight_time_s: f64,
-    /// Flight time per thread-second of flying: the in-process speed per
-    /// core (× real time).
+    /// Flight time per CPU second of flying: the in-process speed per
+    /// core (× real time), whatever else the machine runs.
     pub real_time_per_core: f64,
+    /// Flight time per thread-second of wall time spent flying: below
+    /// `real_time_per_core` when the threads wait for a core.
+    pub real_time_per_thread: f64,
+    /// CPU share the flying threads got (CPU time / their wall time).
+    pub cpu_share: f64,
     pub worst: Vec<Worst>,
     pub failed: Vec<WorldError>,
 }
@@ -103,6 +108,8 @@ impl CampaignSummary {
             worlds_per_s: 0.0,
             jobs: 0,
             real_time_per_core: 0.0,
+            real_time_per_thread: 0.0,
+            cpu_share: 0.0,
             ..self.clone()
         }
     }
@@ -246,7 +253,9 @@ pub fn summarize(o: &Outcome, limits: &Limits) -> CampaignSummary {
         worlds_per_s: o.done() as f64 / o.wall_s.max(1e-9),
         jobs: o.jobs,
         flight_time_s,
-        real_time_per_core: flight_time_s / o.busy_s.max(1e-9),
+        real_time_per_core: flight_time_s / o.cpu_s.max(1e-9),
+        real_time_per_thread: flight_time_s / o.busy_s.max(1e-9),
+        cpu_share: o.cpu_s / o.busy_s.max(1e-9),
         worst,
         failed: o.errors.clone(),
     }

@@ -350,6 +350,7 @@ fn the_summary_counts_collisions_classes_and_percentiles() {
         interrupted: false,
         wall_s: 2.0,
         busy_s: 3.0,
+        cpu_s: 2.0,
     };
     let s = report::summarize(&o, &Limits::of(&FlightParams::default()));
     assert_eq!(s.collisions, 2, "0.30 and 0.49; 0.50 is not inside r_u");
@@ -361,7 +362,8 @@ fn the_summary_counts_collisions_classes_and_percentiles() {
     assert_eq!(s.clearance_distribution_m.p100, 1.20);
     assert_eq!(s.worlds_per_s, 3.0);
     assert_eq!(s.flight_time_s, 60.0);
-    assert_eq!(s.real_time_per_core, 20.0);
+    assert_eq!(s.real_time_per_core, 30.0);
+    assert_eq!(s.real_time_per_thread, 20.0);
     let p = &s.classes["pillars"];
     assert_eq!((p.worlds, p.collisions, p.min_clearance_m), (3, 2, 0.30));
     assert_eq!(p.worst_seed, 100);
