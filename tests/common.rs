@@ -485,3 +485,165 @@ pub fn at(t0: Instant, s: f64) {
         std::thread::sleep(due - now);
     }
 }
+
+// --- Cleanup of a flight whatever the test did, and what it leaves behind.
+
+/// The front `haptop sim` child of a test: if the test ends (or panics)
+/// while it still runs, it is stopped with everything it started — SIGINT
+/// first (the front stops the flight in order), then SIGKILL to the front
+/// and every process below it, by pid. Declare it after the [`Flight`] so
+/// that it drops first: [`Flight`]'s drop then removes what is left of the
+/// flight's iceoryx2 domains.
+pub struct Front {
+    pub child: Option<Child>,
+}
+
+impl Front {
+    pub fn new(child: Child) -> Front {
+        Front { child: Some(child) }
+    }
+
+    pub fn pid(&self) -> u32 {
+        self.child.as_ref().map(|c| c.id()).unwrap_or(0)
+    }
+
+    /// Waits for the front with a timeout; then its output. None: it did
+    /// not end in time (it is then stopped as on drop).
+    pub fn finish(
+        &mut self,
+        limit: Duration,
+    ) -> Option<(std::process::ExitStatus, String, String)> {
+        let mut child = self.child.take()?;
+        match wait_timeout_keep(&mut child, limit) {
+            Some(_) => {
+                let out = child.wait_with_output().ok()?;
+                Some((
+                    out.status,
+                    String::from_utf8_lossy(&out.stdout).into_owned(),
+                    String::from_utf8_lossy(&out.stderr).into_owned(),
+                ))
+            }
+            None => {
+                self.child = Some(child);
+                None
+            }
+        }
+    }
+}
+
+impl Drop for Front {
+    fn drop(&mut self) {
+        let Some(mut child) = self.child.take() else {
+            return;
+        };
+        if let Ok(Some(_)) = child.try_wait() {
+            return;
+        }
+        let front = child.id();
+        signal(front, libc::SIGINT);
+        if wait_timeout_keep(&mut child, Duration::from_secs(20)).is_some() {
+            return;
+        }
+        for pid in descendants(front) {
+            signal(pid, libc::SIGKILL);
+        }
+        let _ = child.kill();
+        let _ = child.wait();
+    }
+}
+
+/// Waits up to `limit` for `child` to exit, without killing it.
+fn wait_timeout_keep(child: &mut Child, limit: Duration) -> Option<std::process::ExitStatus> {
+    let end = Instant::now() + limit;
+    loop {
+        if let Ok(Some(st)) = child.try_wait() {
+            return Some(st);
+        }
+        if Instant::now() > end {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// The parent pid of `pid` (None: gone).
+pub fn ppid(pid: u32) -> Option<u32> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    stat.get(stat.rfind(')')? + 2..)?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()
+}
+
+/// Every live process below `pid` (children, theirs, …).
+pub fn descendants(pid: u32) -> Vec<u32> {
+    let all: Vec<(u32, u32)> = std::fs::read_dir("/proc")
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| {
+            let p: u32 = e.file_name().to_str()?.parse().ok()?;
+            Some((p, ppid(p)?))
+        })
+        .collect();
+    let mut out = Vec::new();
+    let mut frontier = vec![pid];
+    while let Some(p) = frontier.pop() {
+        for &(c, pp) in &all {
+            if pp == p && !out.contains(&c) {
+                out.push(c);
+                frontier.push(c);
+            }
+        }
+    }
+    out
+}
+
+/// Live processes whose command line contains `needle` (`pid`, command
+/// line with spaces), this test's own process excepted.
+pub fn processes_mentioning(needle: &str) -> Vec<(u32, String)> {
+    let me = std::process::id();
+    std::fs::read_dir("/proc")
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| {
+            let p: u32 = e.file_name().to_str()?.parse().ok()?;
+            if p == me || !alive(p) {
+                return None;
+            }
+            let cmd = std::fs::read(format!("/proc/{p}/cmdline")).ok()?;
+            let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+            cmd.contains(needle).then_some((p, cmd))
+        })
+        .collect()
+}
+
+/// Waits until `path` exists (None: not within `limit`).
+pub fn wait_for_file(path: &Path, limit: Duration) -> Option<()> {
+    let end = Instant::now() + limit;
+    while !path.exists() {
+        if Instant::now() > end {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Some(())
+}
+
+/// The `wall` scenario with `faults` (TOML `[[faults]]` tables) appended,
+/// written into the flight's directory as `name`.toml; returns its path.
+pub fn wall_with_faults(f: &Flight, name: &str, faults: &str) -> String {
+    let wall = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/wall.toml"),
+    )
+    .unwrap();
+    let scen = f.out.join(format!("{name}.toml"));
+    std::fs::write(
+        &scen,
+        wall.replace("name = \"wall\"", &format!("name = \"{name}\"")) + "\n" + faults,
+    )
+    .unwrap();
+    scen.display().to_string()
+}

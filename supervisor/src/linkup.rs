@@ -1,9 +1,9 @@
 //! The WiFi link of a simulated flight (issue 6): when the ground station
 //! and the vehicle run in two iceoryx2 domains, the supervisor starts the
 //! two `link` processes (`uav-link` listening, `gs-link` connecting) with the
-//! flight's credentials, and, when the flight asks for an impaired link, the
-//! `haptop netem` proxy between them. The only way from one domain to the
-//! other is then the link.
+//! flight's credentials, and, when the flight asks for an impaired link or
+//! its scenario has a `link_loss` fault, the `haptop netem` proxy between
+//! them. The only way from one domain to the other is then the link.
 
 use anyhow::{bail, Context, Result};
 use std::net::UdpSocket;
@@ -66,9 +66,11 @@ fn free_udp_port() -> Result<u16> {
 }
 
 impl Plan {
-    /// Credentials, ports, and the proxy when asked for. `adopt`: the
-    /// ports of the running flight are in `OUT/link_ports.json`.
-    pub fn start(a: &LinkArgs, out: &Path, adopt: bool) -> Result<Plan> {
+    /// Credentials, ports, and the proxy when asked for (`a` impairs the
+    /// link, or `proxy`: a scenario's `link_loss` cuts it there by signal,
+    /// SIGUSR1 cuts, SIGUSR2 heals). `adopt`: the ports of the running
+    /// flight are in `OUT/link_ports.json`.
+    pub fn start(a: &LinkArgs, out: &Path, adopt: bool, proxy: bool) -> Result<Plan> {
         let keys = match &a.keys {
             Some(k) => k.clone(),
             None => out.join("keys"),
@@ -110,7 +112,7 @@ impl Plan {
             connect_port: uav_port,
             netem: None,
         };
-        if a.proxied() {
+        if a.proxied() || proxy {
             let port = loop {
                 let p = free_udp_port()?;
                 if p != uav_port {

@@ -239,6 +239,15 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 if link_args.proxied() && vehicle == ground {
                     bail!("--link-impair/--link-partition need two domains joined by the link");
                 }
+                // A fault this flight cannot inject: refused at its line.
+                spawn::refuse_faults(
+                    &s,
+                    spawn::FaultSupport {
+                        link: vehicle != ground,
+                        laser_driver: !devices::service_args("laser", &out).is_empty(),
+                    },
+                )
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
                 sim_multi_process(
                     &name, &s, &out, quiet, &vehicle, &ground, &link_args, record,
                 )
@@ -380,6 +389,8 @@ fn sim_multi_process(
         "link.json",
         "netem.json",
         "link_ports.json",
+        "scenario_clock.json",
+        "world_faults.json",
     ] {
         let _ = std::fs::remove_file(out.join(f));
     }
@@ -455,6 +466,12 @@ fn sim_multi_process(
                 .unwrap_or_else(|| "-".into())
         );
     }
+    if let Some(ev) = std::fs::read_to_string(out.join("events.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+    {
+        print_faults(&ev);
+    }
     if let Ok(h) = std::fs::read_to_string(out.join("health.json")) {
         if let Ok(h) = serde_json::from_str::<serde_json::Value>(&h) {
             print_health(&h);
@@ -521,6 +538,34 @@ fn print_summary_json(s: &serde_json::Value) {
             c["name"].as_str().unwrap_or("?"),
             c["value"].as_f64().unwrap_or(f64::NAN),
             c["limit"].as_str().unwrap_or("")
+        );
+    }
+}
+
+/// Each injected fault's course (`events.json`'s `faults`).
+fn print_faults(ev: &serde_json::Value) {
+    let ms = |s: &serde_json::Value| {
+        s["after_ms"]
+            .as_f64()
+            .map(|v| format!("+{v:.1} ms"))
+            .unwrap_or_else(|| "-".into())
+    };
+    for c in ev["faults"].as_array().into_iter().flatten() {
+        println!(
+            "  fault {} {} of {} at t = {} s ({}): detected {} {}, restarted {}, first output {}, safe hover {}",
+            c["index"],
+            c["kind"].as_str().unwrap_or("?"),
+            c["target"].as_str().unwrap_or("?"),
+            c["injected_t_s"]
+                .as_f64()
+                .map(|t| format!("{t:.3}"))
+                .unwrap_or_else(|| "- (not injected)".into()),
+            c["at"].as_str().unwrap_or("?"),
+            c["detected"]["event"].as_str().unwrap_or(""),
+            ms(&c["detected"]),
+            ms(&c["restarted"]),
+            ms(&c["first_output"]),
+            ms(&c["safe_hover"]),
         );
     }
 }

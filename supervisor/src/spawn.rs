@@ -14,7 +14,16 @@
 //! acquisition time) and the setpoint (with its mode) at each check. The
 //! status/restart socket is described in `control.rs`.
 
-// Declared here (main.rs is the lead's): the pure failsafe logic.
+// Declared here (main.rs is shared): the scenario's faults this supervisor
+// injects, and the judge of every injected fault, shared with the world
+// process and the in-process flight (it lives in the simulator's sources
+// and uses nothing of the crate it is compiled in).
+#[path = "../../services/sim/src/fault_checks.rs"]
+#[allow(dead_code)] // the rows' window and figures are the world's part
+pub(crate) mod fault_checks;
+mod inject;
+
+pub use inject::{refuse as refuse_faults, Support as FaultSupport};
 
 use crate::launch::{self, Proc};
 use crate::reference::{self, Reference};
@@ -243,6 +252,17 @@ pub struct EventRecord {
     /// Restart attempt in the intensity window, exit status, pid…
     #[serde(skip_serializing_if = "String::is_empty")]
     pub detail: String,
+    /// Fault events (`fault-injected`, `fault-ended`, `fault-not-injected`):
+    /// the scenario fault's kind, target, `file:line:col` and index in the
+    /// scenario's `faults`.
+    #[serde(skip_serializing_if = "String::is_empty")]
+    pub fault_kind: String,
+    #[serde(skip_serializing_if = "String::is_empty")]
+    pub fault_target: String,
+    #[serde(skip_serializing_if = "String::is_empty")]
+    pub fault_at: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fault_index: Option<usize>,
 }
 
 impl EventRecord {
@@ -254,6 +274,20 @@ impl EventRecord {
             service: service.to_string(),
             kind: kind.to_string(),
             ..Default::default()
+        }
+    }
+}
+
+impl EventRecord {
+    /// This event with the fault fields (and detail) of `f`.
+    fn with_fault(self, f: &EventRecord) -> Self {
+        EventRecord {
+            fault_kind: f.fault_kind.clone(),
+            fault_target: f.fault_target.clone(),
+            fault_at: f.fault_at.clone(),
+            fault_index: f.fault_index,
+            detail: f.detail.clone(),
+            ..self
         }
     }
 }
@@ -280,6 +314,7 @@ pub(crate) fn record(e: &failsafe::Event, t0: u64) -> EventRecord {
         first_output_ns: 0,
         duration_ns: 0,
         detail: String::new(),
+        ..Default::default()
     };
     r.kind = match e.kind {
         K::Mode {
@@ -336,13 +371,19 @@ pub(crate) fn log_event(r: &EventRecord) {
     if r.duration_ns > 0 {
         line += &format!(" {:.1} ms", r.duration_ns as f64 * 1e-6);
     }
+    if !r.fault_kind.is_empty() {
+        line += &format!(
+            " [{} of {} at {}]",
+            r.fault_kind, r.fault_target, r.fault_at
+        );
+    }
     if !r.detail.is_empty() {
         line += &format!(" ({})", r.detail);
     }
     // Journal fields: `journalctl SUPERVISOR_EVENT=hung SERVICE=avoidance`.
     let (kind, service, mode) = (r.kind.as_str(), r.service.as_str(), r.mode.as_str());
     match kind {
-        "intensity-exceeded" | "spawn-failed" | "start-timeout" => {
+        "intensity-exceeded" | "spawn-failed" | "start-timeout" | "fault-not-injected" => {
             error!(supervisor_event = kind, service, mode, "{line}")
         }
         "exited" | "hung" | "stall" => warn!(supervisor_event = kind, service, mode, "{line}"),
@@ -380,9 +421,27 @@ struct Retiring {
 
 fn fly(a: &SpawnArgs) -> Result<i32> {
     let e = |e: haptop_runtime::ipc::Error| anyhow::anyhow!("{e}");
+    let split = a.ground_domain != a.vehicle_domain;
+    // The scenario's faults: refused before anything starts when this flight
+    // cannot inject them (the front refuses them too, earlier).
+    let scenario =
+        sim::scenario::Scenario::load(&a.scenario).map_err(|e| anyhow::anyhow!("{e}"))?;
+    inject::refuse(
+        &scenario,
+        FaultSupport {
+            link: split,
+            laser_driver: !crate::devices::service_args("laser", &a.out).is_empty(),
+        },
+    )
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    if !a.adopt {
+        // the world announces its clock anew; a stale one must not pass
+        for f in [inject::CLOCK_FILE, inject::WORLD_FAULTS_FILE] {
+            let _ = std::fs::remove_file(a.out.join(f));
+        }
+    }
     let vnode = haptop_runtime::open_node("supervisor", &a.vehicle_domain).map_err(e)?;
     let gnode = haptop_runtime::open_node("supervisor", &a.ground_domain).map_err(e)?;
-    let split = a.ground_domain != a.vehicle_domain;
     let mut state_pub = Pub::<SupervisorState>::new(&vnode).map_err(e)?;
     // Wakes the trajectory generator on a mode change (safe hover at once,
     // not at its next deadline); without it the mode still arrives there
@@ -419,8 +478,14 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
         None
     };
     let mut last_link: [Option<LinkState>; 2] = [None, None];
+    // A `link_loss` cuts the link at the netem proxy between its two ends.
     let mut link_plan = if split {
-        Some(crate::linkup::Plan::start(&a.link, &a.out, a.adopt)?)
+        Some(crate::linkup::Plan::start(
+            &a.link,
+            &a.out,
+            a.adopt,
+            inject::Plan::needs_proxy(&scenario),
+        )?)
     } else {
         None
     };
@@ -635,10 +700,16 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
     };
 
     // The machine's reference, in the same run, for the flight's length.
-    let duration_s = sim::scenario::Scenario::load(&a.scenario)
-        .map(|s| s.duration_s)
-        .unwrap_or(10.0);
+    let duration_s = scenario.duration_s;
     let mut cyclic = reference::start(duration_s + 5.0);
+    // The scenario's process and link faults, on the world's clock; a
+    // supervisor that takes a flight over leaves the earlier ones alone.
+    let mut faults = inject::Plan::new(&scenario, &a.out, if a.adopt { adopted_ns } else { 0 });
+    let netem_pid = link_plan
+        .as_ref()
+        .and_then(|p| p.netem_pid())
+        .or_else(|| previous_pids.get("netem").copied());
+    let mut views: Vec<(String, u32, bool)> = Vec::with_capacity(slots.len());
 
     let mut last: BTreeMap<u32, ServiceHealth> = BTreeMap::new();
     let mut exits: BTreeMap<String, String> = BTreeMap::new();
@@ -680,9 +751,13 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
         }
         tick += 1;
         health_pids.clear();
+        let mut world_health_t: Option<u64> = None;
         let _ = vhealth.poll_each(|h| {
             last.insert(h.service, *h);
             health_pids.push((h.service, h.pid));
+            if h.service == svc::SIM {
+                world_health_t = Some(h.t_ns);
+            }
         });
         if let Some(g) = ghealth.as_mut() {
             let _ = g.poll_each(|h| {
@@ -765,7 +840,13 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
             (svc::GS_LINK, gs_link_t),
             (svc::UAV_LINK, uav_link_t),
         ];
-        obs.procs[svc::SIM as usize].alive_t_ns = newest(&mut world_device_sub);
+        // the world's device stream, and its health (which goes on while a
+        // `joystick_unplug` silences the device)
+        obs.procs[svc::SIM as usize].alive_t_ns =
+            match (newest(&mut world_device_sub), world_health_t) {
+                (Some(d), Some(h)) => Some(d.max(h)),
+                (d, h) => d.or(h),
+            };
         for (i, t) in outputs {
             obs.procs[i as usize].output_t_ns = t;
             if t.is_some() {
@@ -1022,6 +1103,27 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
                 }
             }
         }
+        if faults.due(now_t) {
+            views.clear();
+            views.extend(
+                slots
+                    .iter()
+                    .map(|s| (SERVICES[s.idx].name.to_string(), s.proc.pid(), s.running)),
+            );
+            let procs: Vec<inject::ProcView> = views
+                .iter()
+                .map(|(n, pid, running)| inject::ProcView {
+                    name: n,
+                    pid: *pid,
+                    running: *running,
+                })
+                .collect();
+            let n = records.len();
+            faults.step(now_ns(), &procs, netem_pid, t0, &mut records);
+            for r in &records[n..] {
+                log_event(r);
+            }
+        }
         if let Some(vs) = last_vehicle {
             if trace.len() < trace.capacity() {
                 trace.push(TraceRow {
@@ -1053,6 +1155,27 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
         }
     }
     drop(server);
+    // A process stopped past the end gets its SIGCONT (so that it can stop);
+    // a fault never due is recorded as such.
+    {
+        let views: Vec<(String, u32, bool)> = slots
+            .iter()
+            .map(|s| (SERVICES[s.idx].name.to_string(), s.proc.pid(), s.running))
+            .collect();
+        let procs: Vec<inject::ProcView> = views
+            .iter()
+            .map(|(n, pid, running)| inject::ProcView {
+                name: n,
+                pid: *pid,
+                running: *running,
+            })
+            .collect();
+        let n = records.len();
+        faults.finish(&procs, netem_pid, t0, &mut records);
+        for r in &records[n..] {
+            log_event(r);
+        }
+    }
     let wall_s = started.elapsed().as_secs_f64();
     // Last health samples before the services stop.
     let _ = vhealth.poll_each(|h| {
@@ -1086,23 +1209,32 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
     // a predecessor still retiring: reaped here, its status is not the service's
     let mut old: Vec<Proc> = retiring.into_iter().map(|r| r.proc).collect();
     let _ = launch::stop_all(&mut old, STOP_GRACE);
+    // the last instance's status (a restarted service's crash is in the
+    // events); a reaped process gives its status again
     for (name, st) in launch::stop_all(&mut procs, STOP_GRACE) {
-        exits.entry(name).or_insert_with(|| {
+        exits.insert(
+            name,
             st.map(|s| s.to_string())
-                .unwrap_or_else(|| "unknown".into())
-        });
+                .unwrap_or_else(|| "unknown".into()),
+        );
     }
     // an adopted flight's reference started late: stop it with the flight
     let reference = reference::finish(&mut cyclic, interrupted || a.adopt);
     write_health(&a.out, &last, &pids, &exits, &cpu, wall_s, reference)?;
-    write_events(
+    // The faults: the world's injections join the supervisor's, each is
+    // followed through the events and judged; the checks join the
+    // scenario's in summary.json.
+    let judged = judge_faults(&a.out, &scenario, &faults, &mut records, t0);
+    write_events_with(
         &a.out,
         &records,
         &restarts,
         fs.safe_hover_events(),
         fs.alarm(),
         t0,
+        judged.as_ref().map(|j| j.json.clone()),
     )?;
+    let faults_failed = judged.as_ref().is_some_and(|j| !j.pass);
     write_trace(&a.out, &trace)?;
     if let Some(mut p) = link_plan.take() {
         p.stop();
@@ -1118,7 +1250,191 @@ fn fly(a: &SpawnArgs) -> Result<i32> {
     if interrupted {
         return Ok(130);
     }
-    Ok(world_code.unwrap_or(2))
+    Ok(match world_code {
+        // the scenario's checks passed, a fault's did not
+        Some(0) if faults_failed => 1,
+        Some(c) => c,
+        None => 2,
+    })
+}
+
+/// The outcome of the flight's faults.
+struct Judged {
+    /// `events.json`'s `faults` (each course) and `fault_checks`.
+    json: serde_json::Value,
+    /// Every fault check passed.
+    pass: bool,
+}
+
+/// Follows each fault of the flight through the events and judges it
+/// ([`fault_checks`]): the world's injections (`world_faults.json`, with
+/// the figures of every fault's window of the recorded rows) are added to
+/// `records` as events; the checks are appended to `summary.json`'s, and
+/// its `pass` is theirs too. None when the scenario has no faults.
+fn judge_faults(
+    out: &Path,
+    scenario: &sim::scenario::Scenario,
+    plan: &inject::Plan,
+    records: &mut Vec<EventRecord>,
+    t0: u64,
+) -> Option<Judged> {
+    if scenario.faults.is_empty() {
+        return None;
+    }
+    let world: serde_json::Value = std::fs::read_to_string(out.join(inject::WORLD_FAULTS_FILE))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or(serde_json::Value::Null);
+    let wf = |i: usize| {
+        world["faults"]
+            .as_array()
+            .and_then(|a| a.iter().find(|f| f["index"].as_u64() == Some(i as u64)))
+    };
+    let mut injections = plan.injections();
+    for (i, f) in scenario.faults.iter().enumerate() {
+        if inject::is_supervisors(&f.kind) {
+            continue;
+        }
+        let w = wf(i);
+        let injected_ns = w.and_then(|w| w["injected_ns"].as_u64());
+        let ended_ns = w.and_then(|w| w["ended_ns"].as_u64());
+        let note = match w {
+            Some(w) => w["note"].as_str().unwrap_or("").to_string(),
+            None => "the world reported nothing of it".to_string(),
+        };
+        let base = EventRecord {
+            fault_kind: f.kind.clone(),
+            fault_target: f.target.clone(),
+            fault_at: f.at.clone(),
+            fault_index: Some(i),
+            detail: note.clone(),
+            ..Default::default()
+        };
+        match injected_ns {
+            Some(t) => records.push(EventRecord {
+                duration_ns: (f.duration_s * 1e9) as u64,
+                ..EventRecord::at(t, t0, "sim", "fault-injected").with_fault(&base)
+            }),
+            None => records.push(
+                EventRecord::at(haptop_runtime::now_ns(), t0, "sim", "fault-not-injected")
+                    .with_fault(&base),
+            ),
+        }
+        if let Some(t) = ended_ns {
+            records.push(EventRecord::at(t, t0, "sim", "fault-ended").with_fault(&base));
+        }
+        injections.push(fault_checks::Injection {
+            index: i,
+            kind: f.kind.clone(),
+            target: f.target.clone(),
+            at: f.at.clone(),
+            t_s: f.t_s,
+            duration_s: f.duration_s,
+            process: String::new(),
+            injected_ns,
+            ended_ns,
+            note,
+        });
+    }
+    injections.sort_by_key(|i| i.index);
+    records.sort_by_key(|r| r.t_ns);
+    let figures: Vec<Option<fault_checks::Figures>> = injections
+        .iter()
+        .map(|i| {
+            let f = &wf(i.index)?["figures"];
+            let w = f["window_s"].as_array()?;
+            Some(fault_checks::Figures {
+                window_s: [w.first()?.as_f64()?, w.get(1)?.as_f64()?],
+                max_tracking_error_m: f["max_tracking_error_m"].as_f64()?,
+                min_clearance_m: f["min_clearance_m"].as_f64()?,
+            })
+        })
+        .collect();
+    let events: Vec<fault_checks::Ev> = records
+        .iter()
+        .map(|r| fault_checks::Ev {
+            t_ns: r.t_ns,
+            service: &r.service,
+            kind: &r.kind,
+            mode: &r.mode,
+            last_valid_joy_ns: r.last_valid_joy_ns,
+            first_output_ns: r.first_output_ns,
+            gap_ns: if r.kind == "stall" { r.duration_ns } else { 0 },
+        })
+        .collect();
+    let st0 = plan
+        .t0_ns()
+        .or_else(|| inject::read_t0(&out.join(inject::CLOCK_FILE)))
+        .or_else(|| world["t0_ns"].as_u64())
+        .unwrap_or(0);
+    let courses = fault_checks::courses(&injections, &events, &figures, st0);
+    let r_u = sim::check_params(&sim::flight::FlightParams::default()).r_u_m;
+    let checks = fault_checks::checks(&courses, r_u);
+    let pass = checks.iter().all(|c| c.pass);
+    for c in &courses {
+        info!("haptop: {}", course_line(c));
+    }
+    // summary.json: the scenario's checks and the faults'
+    let path = out.join("summary.json");
+    if let Some(mut s) = std::fs::read_to_string(&path)
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+    {
+        if let Some(a) = s["checks"].as_array_mut() {
+            a.extend(checks.iter().filter_map(|c| serde_json::to_value(c).ok()));
+        }
+        let before = s["pass"].as_bool().unwrap_or(false);
+        s["pass"] = serde_json::Value::Bool(before && pass);
+        if let Ok(t) = serde_json::to_string_pretty(&s) {
+            if let Err(e) = std::fs::write(&path, t + "\n") {
+                warn!(
+                    "haptop: warning: adding the fault checks to {}: {e}",
+                    path.display()
+                );
+            }
+        }
+    }
+    Some(Judged {
+        json: serde_json::json!({
+            "scenario_t0_ns": st0,
+            "faults": courses,
+            "fault_checks": checks,
+        }),
+        pass,
+    })
+}
+
+/// One line of a fault's course for the log.
+fn course_line(c: &fault_checks::Course) -> String {
+    let step = |s: &Option<fault_checks::Step>, named: bool| {
+        s.as_ref()
+            .map(|s| {
+                if named {
+                    format!("({}) +{:.1} ms", s.event, s.after_ms)
+                } else {
+                    format!("+{:.1} ms", s.after_ms)
+                }
+            })
+            .unwrap_or_else(|| "-".into())
+    };
+    format!(
+        "fault {} {} of {} at t={:.3}s ({}): detected {}, restarted {}, first output {}, safe hover {}; max |x-x_d| {} m, min clearance {} m",
+        c.index,
+        c.kind,
+        c.target,
+        c.injected_t_s.unwrap_or(f64::NAN),
+        c.at,
+        step(&c.detected, true),
+        step(&c.restarted, false),
+        step(&c.first_output, false),
+        step(&c.safe_hover, false),
+        c.figures
+            .map(|f| format!("{:.3}", f.max_tracking_error_m))
+            .unwrap_or_else(|| "-".into()),
+        c.figures
+            .map(|f| format!("{:.3}", f.min_clearance_m))
+            .unwrap_or_else(|| "-".into()),
+    )
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -1212,13 +1528,32 @@ pub(crate) fn write_events(
     alarm: bool,
     t0: u64,
 ) -> Result<()> {
-    let j = serde_json::json!({
+    write_events_with(out, records, restarts, safe_hover_events, alarm, t0, None)
+}
+
+/// [`write_events`] with the flight's judged faults (`faults`: each fault's
+/// course; `fault_checks`; `scenario_t0_ns`), when it had any.
+pub(crate) fn write_events_with(
+    out: &Path,
+    records: &[EventRecord],
+    restarts: &BTreeMap<String, u32>,
+    safe_hover_events: u32,
+    alarm: bool,
+    t0: u64,
+    faults: Option<serde_json::Value>,
+) -> Result<()> {
+    let mut j = serde_json::json!({
         "supervisor_start_ns": t0,
         "safe_hover_events": safe_hover_events,
         "alarm": alarm,
         "restarts": restarts,
         "events": records,
     });
+    if let Some(serde_json::Value::Object(f)) = faults {
+        for (k, v) in f {
+            j[k] = v;
+        }
+    }
     std::fs::write(
         out.join("events.json"),
         serde_json::to_string_pretty(&j)? + "\n",

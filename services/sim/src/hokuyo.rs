@@ -220,6 +220,33 @@ pub enum LaserFault {
     Unplug { duration_s: f64 },
 }
 
+impl LaserFault {
+    /// The emulator's fault for a scenario `[[faults]]` entry of `kind`
+    /// lasting `duration_s` on a sensor scanning at `scan_rpm`:
+    /// `laser_checksum` corrupts one line's checksum in every scan reply of
+    /// the duration (`ceil(duration / scan period)` scans, at least one),
+    /// `laser_silent` stalls the sensor (no output, input ignored) for the
+    /// duration. None for any other kind.
+    pub fn of_scenario(kind: &str, duration_s: f64, scan_rpm: u32) -> Option<LaserFault> {
+        let d = if duration_s.is_finite() {
+            duration_s.max(0.0)
+        } else {
+            0.0
+        };
+        match kind {
+            "laser_checksum" => {
+                let period_s = 60.0 / f64::from(scan_rpm.max(1));
+                let scans = (d / period_s - 1e-9).ceil().clamp(1.0, f64::from(u32::MAX));
+                Some(LaserFault::BadChecksum {
+                    scans: scans as u32,
+                })
+            }
+            "laser_silent" => Some(LaserFault::Stall { duration_s: d }),
+            _ => None,
+        }
+    }
+}
+
 fn one() -> u32 {
     1
 }
@@ -1628,6 +1655,51 @@ mod tests {
             assert!(
                 recover_p <= 25.0,
                 "{name}: recovery took {recover_p} periods"
+            );
+        }
+    }
+
+    /// The scenario's `laser_checksum` and `laser_silent` (issue 17): no
+    /// scan reaches the driver's output for the fault's duration (every
+    /// reply is corrupted, or none comes), none of them corrupted, and the
+    /// stream is back after it.
+    #[test]
+    fn scenario_laser_faults_silence_the_driver_for_their_duration() {
+        assert_eq!(
+            LaserFault::of_scenario("laser_checksum", 0.5, 2400),
+            Some(LaserFault::BadChecksum { scans: 20 })
+        );
+        assert_eq!(
+            LaserFault::of_scenario("laser_checksum", 0.001, 2400),
+            Some(LaserFault::BadChecksum { scans: 1 })
+        );
+        assert_eq!(
+            LaserFault::of_scenario("laser_silent", 0.5, 2400),
+            Some(LaserFault::Stall { duration_s: 0.5 })
+        );
+        assert_eq!(LaserFault::of_scenario("kill", 0.5, 2400), None);
+        for (k, kind) in ["laser_checksum", "laser_silent"].into_iter().enumerate() {
+            let mut h = Harness::new(EmulatorParams::default(), 300 + k as u64);
+            h.run(secs(1.0), 0);
+            assert_eq!(h.drv.state(), DriverState::Streaming, "{kind}");
+            let t_f = h.t;
+            let fault = LaserFault::of_scenario(kind, 0.5, 2400).unwrap();
+            h.emu.inject(fault, t_f);
+            h.run(t_f + secs(3.0), 0);
+            // the scan in flight at the injection may still arrive
+            let during = h
+                .pub_times
+                .iter()
+                .filter(|&&t| t > t_f + secs(0.05) && t < t_f + secs(0.5))
+                .count();
+            let back = h.pub_times.iter().copied().find(|&t| t >= t_f + secs(0.5));
+            let back_s = back.map(|t| (t - t_f) as f64 * 1e-9);
+            eprintln!("{kind} 0.5 s: {during} scans published during it, stream back {back_s:?} s after the injection");
+            assert_eq!(during, 0, "{kind}");
+            assert_eq!(h.bad, 0, "{kind}: a corrupted scan was published");
+            assert!(
+                back_s.is_some_and(|b| b < 2.5),
+                "{kind}: not back: {back_s:?}"
             );
         }
     }

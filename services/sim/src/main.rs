@@ -50,6 +50,30 @@
 //! autopilot on a pty there is no serial port: the command's publication is
 //! the end point, and the report says so. The tracker ([`e2e::E2e`]) is
 //! preallocated; the 1 kHz tick does not allocate for it.
+//!
+//! # Injected faults (issue 17, `[[faults]]`)
+//!
+//! The world injects the faults of the devices it emulates, at their `t_s`
+//! of the scenario clock ([`WorldFaults`]):
+//!
+//! - `laser_checksum`: the emulated Hokuyo corrupts one line's checksum in
+//!   every scan reply for `duration_s` (needs the laser on its pty: refused
+//!   otherwise); `laser_silent`: the Hokuyo stalls (on the pty), or the
+//!   world publishes no `LaserScan` (direct hand-over), for `duration_s`;
+//! - `joystick_unplug`: the haptic device is gone for `duration_s`: no
+//!   `DeviceState`, and its motors apply no force;
+//! - `autopilot_silent`: the autopilot streams no state for `duration_s`
+//!   (no ATTITUDE_QUATERNION / LOCAL_POSITION_NED on its pty, or no
+//!   `VehicleState` in the direct hand-over); it keeps flying, taking
+//!   targets and sending its HEARTBEAT.
+//!
+//! `kill`, `stop` and `link_loss` act on processes and on the link: the
+//! supervisor injects them. So that it can, the world writes
+//! `scenario_clock.json` (`t0_ns`: CLOCK_MONOTONIC of scenario time 0) as
+//! soon as its scenario clock starts; at the end, `world_faults.json` holds
+//! every fault with the figures of its window of the recorded rows
+//! (`fault_checks::figures`) and, for its own, when each was injected and
+//! ended.
 
 use haptop_runtime::{ipc, now_ns, IpcNode, Pub, RtSettings, ServiceLoop, Sub};
 use ipc_types::*;
@@ -62,6 +86,12 @@ use sim::scenario::Scenario;
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+
+// The fault judge shared with the supervisor and the in-process flight
+// (plain data, no crate paths: see its header). The world uses its window
+// and figures; the supervisor the rest.
+#[allow(dead_code)]
+mod fault_checks;
 
 /// How long the flight software may take to come up \[s\].
 const STARTUP_TIMEOUT_S: f64 = 60.0;
@@ -283,6 +313,8 @@ struct ScanRec {
 struct LaserDev {
     link: PathBuf,
     emu: Emulator<LiveScan>,
+    /// The emulated sensor's motor speed (one scan per revolution) \[rpm\].
+    scan_rpm: u32,
     pty: Option<laser::pty::Pty>,
     pending: VecDeque<u8>,
     buf: [u8; 1024],
@@ -306,9 +338,11 @@ impl LaserDev {
             q_wxyz: w.vehicle.state.q_wxyz,
             t_s: 0.0,
         };
+        let params = EmulatorParams::default();
         let mut d = LaserDev {
             link: link.to_path_buf(),
-            emu: Emulator::new(EmulatorParams::default(), source),
+            scan_rpm: params.scan_rpm,
+            emu: Emulator::new(params, source),
             pty: None,
             pending: VecDeque::with_capacity(4 * LASER_MAX_PENDING),
             buf: [0; 1024],
@@ -606,6 +640,215 @@ struct Devices {
     autopilot: Option<AutopilotDev>,
 }
 
+/// A scenario fault of a device the world emulates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum DeviceFault {
+    LaserChecksum,
+    LaserSilent,
+    JoystickUnplug,
+    AutopilotSilent,
+}
+
+impl DeviceFault {
+    fn of(kind: &str) -> Option<Self> {
+        Some(match kind {
+            "laser_checksum" => Self::LaserChecksum,
+            "laser_silent" => Self::LaserSilent,
+            "joystick_unplug" => Self::JoystickUnplug,
+            "autopilot_silent" => Self::AutopilotSilent,
+            _ => return None,
+        })
+    }
+}
+
+/// One device fault of the scenario and when it acted (host
+/// CLOCK_MONOTONIC \[ns\]; 0 = not yet).
+#[derive(Debug, Clone, Copy)]
+struct WorldFault {
+    /// Index in the scenario's `faults`.
+    index: usize,
+    fault: DeviceFault,
+    /// Scenario time it starts and ends \[s\].
+    t_s: f64,
+    end_s: f64,
+    injected_ns: u64,
+    ended_ns: u64,
+}
+
+/// What the active device faults silence this tick.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+struct Silenced {
+    /// No `DeviceState`, no force on the end effector.
+    joystick: bool,
+    /// No `VehicleState` (direct hand-over; on the pty the emulator itself
+    /// stops its stream).
+    vehicle_state: bool,
+    /// No `LaserScan` (direct hand-over; on the pty the Hokuyo stalls).
+    laser: bool,
+}
+
+/// The scenario's device faults, injected at their scenario times
+/// (preallocated: the tick does not allocate).
+struct WorldFaults {
+    list: Vec<WorldFault>,
+}
+
+impl WorldFaults {
+    /// The device faults of `s`; refuses one this world cannot inject
+    /// (`laser_checksum` without the laser on a pty: no SCIP frames).
+    fn new(s: &Scenario, laser_pty: bool) -> Result<Self, String> {
+        let mut list = Vec::with_capacity(s.faults.len());
+        for (index, f) in s.faults.iter().enumerate() {
+            let Some(fault) = DeviceFault::of(&f.kind) else {
+                continue; // kill, stop, link_loss: the supervisor's
+            };
+            if fault == DeviceFault::LaserChecksum && !laser_pty {
+                return Err(f
+                    .refuse(
+                        "the laser is not on a serial line (direct hand-over, HAPTOP_DIRECT_DEVICES): there are no SCIP frames to corrupt",
+                    )
+                    .to_string());
+            }
+            list.push(WorldFault {
+                index,
+                fault,
+                t_s: f.t_s,
+                end_s: f.t_s + f.duration_s,
+                injected_ns: 0,
+                ended_ns: 0,
+            });
+        }
+        Ok(Self { list })
+    }
+
+    /// Starts and ends the faults due at scenario time `t_s` (the tick woken
+    /// at `now`) and says what they silence. No allocation.
+    fn update(&mut self, t_s: f64, now: u64, dev: &mut Devices) -> Silenced {
+        let mut off = Silenced::default();
+        for f in self.list.iter_mut() {
+            if f.injected_ns == 0 && t_s + 1e-9 >= f.t_s {
+                f.injected_ns = now.max(1);
+                let dur = f.end_s - f.t_s;
+                match f.fault {
+                    DeviceFault::LaserChecksum | DeviceFault::LaserSilent => {
+                        if let Some(l) = dev.laser.as_mut() {
+                            let kind = if f.fault == DeviceFault::LaserChecksum {
+                                "laser_checksum"
+                            } else {
+                                "laser_silent"
+                            };
+                            if let Some(lf) = LaserFault::of_scenario(kind, dur, l.scan_rpm) {
+                                l.emu.inject(lf, now);
+                            }
+                        }
+                    }
+                    DeviceFault::AutopilotSilent => {
+                        if let Some(ap) = dev.autopilot.as_mut() {
+                            ap.mav.set_state_silent(true);
+                        }
+                    }
+                    DeviceFault::JoystickUnplug => {}
+                }
+            }
+            if f.injected_ns == 0 || f.ended_ns != 0 {
+                continue;
+            }
+            if t_s + 1e-9 >= f.end_s {
+                f.ended_ns = now.max(1);
+                if f.fault == DeviceFault::AutopilotSilent {
+                    if let Some(ap) = dev.autopilot.as_mut() {
+                        ap.mav.set_state_silent(false);
+                    }
+                }
+                continue;
+            }
+            match f.fault {
+                DeviceFault::JoystickUnplug => off.joystick = true,
+                DeviceFault::AutopilotSilent => off.vehicle_state = dev.autopilot.is_none(),
+                DeviceFault::LaserSilent => off.laser = dev.laser.is_none(),
+                DeviceFault::LaserChecksum => {}
+            }
+        }
+        off
+    }
+}
+
+/// `world_faults.json`: the scenario clock's origin and every fault of the
+/// scenario with the figures of its window of the recorded rows; for the
+/// world's own, when each was injected and ended.
+fn world_faults_report(
+    s: &Scenario,
+    t0_ns: Option<u64>,
+    faults: &WorldFaults,
+    rows: &[Row],
+    dev: &Devices,
+) -> serde_json::Value {
+    let flight_s = rows.len() as f64 * DT_S;
+    let ns = |v: u64| (v != 0).then_some(v);
+    let list: Vec<serde_json::Value> = s
+        .faults
+        .iter()
+        .enumerate()
+        .map(|(i, f)| {
+            let w = fault_checks::window_s(f.t_s, f.duration_s, flight_s);
+            let fig = fault_checks::figures(
+                rows.iter().map(|r| (r.t_s, r.x, r.x_d, r.clearance_m)),
+                w,
+            );
+            let mine = faults.list.iter().find(|wf| wf.index == i);
+            let note = match mine.map(|m| m.fault) {
+                Some(DeviceFault::LaserChecksum) => {
+                    "the emulated Hokuyo corrupts one line's checksum in every scan reply"
+                }
+                Some(DeviceFault::LaserSilent) if dev.laser.is_some() => {
+                    "the emulated Hokuyo stalls (no output, input ignored)"
+                }
+                Some(DeviceFault::LaserSilent) => "the world publishes no LaserScan",
+                Some(DeviceFault::JoystickUnplug) => {
+                    "the emulated haptic device publishes no DeviceState and applies no force"
+                }
+                Some(DeviceFault::AutopilotSilent) if dev.autopilot.is_some() => {
+                    "the emulated autopilot streams no ATTITUDE_QUATERNION / LOCAL_POSITION_NED (it keeps flying and sending HEARTBEAT)"
+                }
+                Some(DeviceFault::AutopilotSilent) => "the world publishes no VehicleState",
+                None => "",
+            };
+            serde_json::json!({
+                "index": i,
+                "kind": f.kind,
+                "target": f.target,
+                "at": f.at,
+                "t_s": f.t_s,
+                "duration_s": f.duration_s,
+                "by": if mine.is_some() { "world" } else { "supervisor" },
+                "injected_ns": mine.and_then(|m| ns(m.injected_ns)),
+                "ended_ns": mine.and_then(|m| ns(m.ended_ns)),
+                "note": note,
+                "figures": fig,
+            })
+        })
+        .collect();
+    serde_json::json!({
+        "t0_ns": t0_ns,
+        "flight_s": flight_s,
+        "autopilot_states_suppressed": dev.autopilot.as_ref().map(|a| a.mav.states_suppressed()),
+        "faults": list,
+    })
+}
+
+/// Writes `text` to `path` through a temporary file (a reader never sees
+/// half of it).
+fn write_atomic(path: &Path, text: &str) -> std::io::Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, text)?;
+    std::fs::rename(&tmp, path)
+}
+
+/// Where the world announces its scenario clock for the supervisor.
+const CLOCK_FILE: &str = "scenario_clock.json";
+/// The world's fault report.
+const FAULTS_FILE: &str = "world_faults.json";
+
 /// The world process's state between ticks.
 struct SimProc {
     world: World,
@@ -619,6 +862,9 @@ struct SimProc {
     failure: Option<String>,
     dev: Devices,
     lat: e2e::E2e,
+    faults: WorldFaults,
+    /// CLOCK_MONOTONIC of scenario time 0 (the first flying tick's wake).
+    t0_ns: Option<u64>,
 }
 
 impl SimProc {
@@ -645,6 +891,7 @@ impl SimProc {
                 && p.attitude.fresh(wake_ns, STARTUP_FRESH_NS).is_some();
             if fresh {
                 self.flying = true;
+                self.t0_ns = Some(wake_ns);
                 eprintln!(
                     "haptop-sim: flight software is up; flying {}",
                     self.world.scenario.name
@@ -659,7 +906,9 @@ impl SimProc {
             }
         }
         let done = self.rec.rows.len() as u64 >= self.n_steps;
+        let mut off = Silenced::default();
         if self.flying && !done {
+            off = self.faults.update(self.world.t_s(), wake_ns, &mut self.dev);
             let w = &mut self.world;
             if self.dev.autopilot.is_none() {
                 if let Some(a) = p.attitude.latest() {
@@ -669,9 +918,11 @@ impl SimProc {
                     }
                 }
             }
+            // an unplugged device applies no force
             let force = p
                 .device_cmd
                 .fresh(wake_ns, DEVICE_COMMAND_MAX_AGE_NS)
+                .filter(|_| !off.joystick)
                 .map(|c| c.force_n)
                 .unwrap_or([0.0; 3]);
             let t = w.t_s();
@@ -682,7 +933,7 @@ impl SimProc {
                     self.scan.ranges_mm[..n].copy_from_slice(&w.scan_mm[..n]);
                     self.scan.sensor_t_ms = (t * 1000.0).round() as u64;
                     self.scan.t_ns = 0;
-                    if laser.publish(&mut self.scan).is_ok() {
+                    if !off.laser && laser.publish(&mut self.scan).is_ok() {
                         if let Some(r) = p.laser_ready.as_mut() {
                             r.notify();
                         }
@@ -717,16 +968,18 @@ impl SimProc {
             let s = &self.world.vehicle.state;
             l.serve(wake_ns, s.x_m, s.q_wxyz, self.world.t_s());
         }
-        if let Some(vp) = p.vehicle_state.as_mut() {
+        if let Some(vp) = p.vehicle_state.as_mut().filter(|_| !off.vehicle_state) {
             let mut vs = vehicle_sample(&self.world);
             let _ = vp.publish(&mut vs);
         }
-        let mut ds = DeviceState {
-            q_m: self.world.joystick.q_m,
-            qd_m_mps: self.world.joystick.qd_m,
-            ..DeviceState::zeroed()
-        };
-        let _ = p.device_state.publish(&mut ds);
+        if !off.joystick {
+            let mut ds = DeviceState {
+                q_m: self.world.joystick.q_m,
+                qd_m_mps: self.world.joystick.qd_m,
+                ..DeviceState::zeroed()
+            };
+            let _ = p.device_state.publish(&mut ds);
+        }
         haptop_runtime::CycleResult::OK
     }
 }
@@ -759,6 +1012,8 @@ fn run(args: Args) -> Result<bool, String> {
     let params = FlightParams::default();
     let cp = sim::check_params(&params);
     let world = World::new(scenario, &params);
+    // refused before anything starts: file:line:col of the fault
+    let faults = WorldFaults::new(&world.scenario, args.laser_link.is_some())?;
     if !world.scenario.laser_faults.is_empty() && args.laser_link.is_none() {
         eprintln!(
             "haptop-sim: warning: the scenario's laser_faults need --laser-link (the laser on a pty); not injected"
@@ -795,7 +1050,9 @@ fn run(args: Args) -> Result<bool, String> {
         ..LaserScan::zeroed()
     };
     // a stale report must not pass for this flight's
-    let _ = std::fs::remove_file(args.out.join(e2e::FILE));
+    for f in [e2e::FILE, CLOCK_FILE, FAULTS_FILE] {
+        let _ = std::fs::remove_file(args.out.join(f));
+    }
     // 40 Hz scans over the flight, with room for a faster scanner
     let lat = e2e::E2e::new(
         (world.scenario.duration_s * 80.0) as usize + 64,
@@ -813,11 +1070,24 @@ fn run(args: Args) -> Result<bool, String> {
         failure: None,
         dev,
         lat,
+        faults,
+        t0_ns: None,
     };
     let mut next_progress_s = 0.0;
+    let mut clock_written = false;
     while !haptop_runtime::shutdown_requested() && st.failure.is_none() && !st.done() {
         // The loop replays skipped deadlines, so the world keeps real time.
         lp.cycle(&mut |w| st.tick(w));
+        if let (Some(t0), false) = (st.t0_ns, clock_written) {
+            // between ticks, once: the supervisor injects kill, stop and
+            // link_loss on this clock
+            clock_written = true;
+            let j = serde_json::json!({"t0_ns": t0, "scenario": st.world.scenario.name});
+            let path = args.out.join(CLOCK_FILE);
+            if let Err(e) = write_atomic(&path, &(j.to_string() + "\n")) {
+                eprintln!("haptop-sim: writing {}: {e}", path.display());
+            }
+        }
         let t = st.rec.rows.len() as f64 * DT_S;
         if !args.quiet && st.flying && t >= next_progress_s {
             eprintln!("haptop-sim: t = {t:5.1} / {:.1} s", n_steps as f64 * DT_S);
@@ -830,6 +1100,8 @@ fn run(args: Args) -> Result<bool, String> {
         failure,
         dev,
         lat,
+        faults,
+        t0_ns,
         ..
     } = st;
     // the scenario is over: tell the supervisor before the (long) writing of
@@ -844,6 +1116,15 @@ fn run(args: Args) -> Result<bool, String> {
         let path = args.out.join("devices.json");
         let text = serde_json::to_string_pretty(&j).unwrap_or_default() + "\n";
         if let Err(e) = std::fs::create_dir_all(&args.out).and_then(|_| std::fs::write(&path, text))
+        {
+            eprintln!("haptop-sim: writing {}: {e}", path.display());
+        }
+    }
+    if !world.scenario.faults.is_empty() {
+        let j = world_faults_report(&world.scenario, t0_ns, &faults, &rec.rows, &dev);
+        let path = args.out.join(FAULTS_FILE);
+        let text = serde_json::to_string_pretty(&j).unwrap_or_default() + "\n";
+        if let Err(e) = std::fs::create_dir_all(&args.out).and_then(|_| write_atomic(&path, &text))
         {
             eprintln!("haptop-sim: writing {}: {e}", path.display());
         }
@@ -1307,5 +1588,149 @@ mod tests {
         );
         assert_eq!(s["max_ns"], 100);
         assert_eq!(stats(vec![])["count"], 0);
+    }
+}
+
+#[cfg(test)]
+mod fault_tests {
+    //! The world's device faults: what each silences and when, on the
+    //! emulated devices' ptys and in the direct hand-over, without
+    //! allocating in the tick.
+
+    use super::*;
+    use haptop_core::alloc_count::{count_allocations, CountingAllocator};
+
+    #[global_allocator]
+    static ALLOC: CountingAllocator = CountingAllocator;
+
+    const FAULTS: &str = concat!(
+        "\n[[faults]]\nt_s = 1.0\nkind = \"joystick_unplug\"\ntarget = \"joystick\"\nduration_s = 0.5\n",
+        "\n[[faults]]\nt_s = 2.0\nkind = \"autopilot_silent\"\ntarget = \"autopilot\"\nduration_s = 0.5\n",
+        "\n[[faults]]\nt_s = 3.0\nkind = \"laser_silent\"\ntarget = \"laser\"\nduration_s = 0.5\n",
+        "\n[[faults]]\nt_s = 4.0\nkind = \"laser_checksum\"\ntarget = \"laser\"\nduration_s = 0.5\n",
+        "\n[[faults]]\nt_s = 5.0\nkind = \"kill\"\ntarget = \"avoidance\"\n",
+    );
+
+    fn scenario() -> Scenario {
+        let wall = Scenario::builtin_text("wall").unwrap();
+        Scenario::from_toml_str(&format!("{wall}{FAULTS}"), "t.toml").unwrap()
+    }
+
+    /// 6 s of ticks at 1 kHz: per tick, what is silenced.
+    fn run(faults: &mut WorldFaults, dev: &mut Devices) -> Vec<Silenced> {
+        let mut out = Vec::with_capacity(6000);
+        let n = count_allocations(|| {
+            for k in 0..6000u64 {
+                let t = k as f64 * DT_S;
+                let off = faults.update(t, 1_000_000_000 + k * 1_000_000, dev);
+                out.push(off);
+            }
+        });
+        assert_eq!(n, 0, "the device faults allocated in the tick");
+        out
+    }
+
+    fn spans(out: &[Silenced], f: impl Fn(&Silenced) -> bool) -> Vec<(f64, f64)> {
+        let mut v: Vec<(f64, f64)> = Vec::new();
+        for (k, o) in out.iter().enumerate() {
+            let t = k as f64 * DT_S;
+            if f(o) {
+                match v.last_mut() {
+                    Some(s) if (t - s.1 - DT_S).abs() < 1e-9 => s.1 = t,
+                    _ => v.push((t, t)),
+                }
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn direct_hand_over_silences_the_device_the_state_and_the_scans() {
+        let s = scenario();
+        // laser_checksum needs the laser on a pty: refused at its line
+        let e = WorldFaults::new(&s, false).err().unwrap();
+        assert!(
+            e.starts_with("t.toml:") && e.contains("no SCIP frames"),
+            "{e}"
+        );
+        let wall = Scenario::builtin_text("wall").unwrap();
+        let no_sum = FAULTS.replace("laser_checksum", "laser_silent");
+        let s = Scenario::from_toml_str(&format!("{wall}{no_sum}"), "t.toml").unwrap();
+        let mut faults = WorldFaults::new(&s, false).unwrap();
+        // kill is the supervisor's
+        assert_eq!(faults.list.len(), 4);
+        let mut dev = Devices::default();
+        let out = run(&mut faults, &mut dev);
+        let close = |a: &[(f64, f64)], b: &[(f64, f64)]| {
+            a.len() == b.len()
+                && a.iter()
+                    .zip(b)
+                    .all(|(x, y)| (x.0 - y.0).abs() < 1e-9 && (x.1 - y.1).abs() < 1e-9)
+        };
+        let j = spans(&out, |o| o.joystick);
+        assert!(close(&j, &[(1.0, 1.499)]), "{j:?}");
+        let v = spans(&out, |o| o.vehicle_state);
+        assert!(close(&v, &[(2.0, 2.499)]), "{v:?}");
+        let l = spans(&out, |o| o.laser);
+        assert!(close(&l, &[(3.0, 3.499), (4.0, 4.499)]), "{l:?}");
+        for f in &faults.list {
+            assert_eq!(f.injected_ns, 1_000_000_000 + (f.t_s * 1e9).round() as u64);
+            assert_eq!(f.ended_ns - f.injected_ns, 500_000_000, "{f:?}");
+        }
+    }
+
+    #[test]
+    fn on_the_ptys_the_emulators_carry_the_faults() {
+        let dir = std::env::temp_dir().join(format!("haptop-wfaults-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let s = scenario();
+        let params = FlightParams::default();
+        let w = World::new(s.clone(), &params);
+        let mut dev = Devices {
+            laser: Some(LaserDev::new(&dir.join("laser"), &w).unwrap()),
+            autopilot: Some(AutopilotDev::new(&dir.join("ap"), None, &w, &params).unwrap()),
+        };
+        let mut faults = WorldFaults::new(&s, true).unwrap();
+        let mut silent_at = Vec::new();
+        let mut n_alloc = 0;
+        for k in 0..6000u64 {
+            let t = k as f64 * DT_S;
+            let now = 1_000_000_000 + k * 1_000_000;
+            let mut off = Silenced::default();
+            n_alloc += count_allocations(|| off = faults.update(t, now, &mut dev));
+            // the ptys' own: no direct-path silencing but the device's
+            assert!(!off.laser && !off.vehicle_state, "{t}: {off:?}");
+            let ap = dev.autopilot.as_ref().unwrap();
+            if ap.mav.state_silent() {
+                silent_at.push(t);
+            }
+            let emu = &dev.laser.as_ref().unwrap().emu;
+            if (3.0..3.5).contains(&t) {
+                assert!(emu.stalled(now), "{t}: the Hokuyo is not stalled");
+            } else {
+                assert!(!emu.stalled(now), "{t}: the Hokuyo is stalled");
+            }
+        }
+        assert_eq!(n_alloc, 0);
+        assert!(
+            (silent_at.first().copied().unwrap() - 2.0).abs() < 1e-9
+                && (silent_at.last().copied().unwrap() - 2.499).abs() < 1e-9
+                && silent_at.len() == 500,
+            "{} ticks from {:?}",
+            silent_at.len(),
+            silent_at.first()
+        );
+        // stall + 20 scans of bad checksums injected into the emulator
+        assert_eq!(dev.laser.as_ref().unwrap().emu.stats().faults, 2);
+        let r = world_faults_report(&s, Some(1_000_000_000), &faults, &[], &dev);
+        assert_eq!(r["faults"].as_array().unwrap().len(), 5);
+        assert_eq!(r["faults"][4]["by"], "supervisor");
+        assert_eq!(r["faults"][3]["by"], "world");
+        assert!(r["faults"][3]["note"]
+            .as_str()
+            .unwrap()
+            .contains("checksum"));
+        drop(dev);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

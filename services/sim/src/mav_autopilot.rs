@@ -166,6 +166,10 @@ pub struct MavAutopilot {
     last_target: Option<ReceivedTarget>,
     last_streamed: Option<StreamedState>,
     t_companion_hb_s: Option<f64>,
+    /// The state stream is off (the `autopilot_silent` fault).
+    state_silent: bool,
+    /// State samples not sent while silent.
+    states_suppressed: u64,
 }
 
 impl MavAutopilot {
@@ -206,6 +210,8 @@ impl MavAutopilot {
             last_target: None,
             last_streamed: None,
             t_companion_hb_s: None,
+            state_silent: false,
+            states_suppressed: 0,
         })
     }
 
@@ -238,6 +244,24 @@ impl MavAutopilot {
     /// Emulator time of the last companion HEARTBEAT \[s\].
     pub fn companion_heartbeat_s(&self) -> Option<f64> {
         self.t_companion_hb_s
+    }
+
+    /// Turns the state stream (ATTITUDE_QUATERNION, LOCAL_POSITION_NED) off
+    /// or back on: the scenario fault `autopilot_silent`. The autopilot keeps
+    /// flying, taking targets, answering TIMESYNC and sending its HEARTBEAT;
+    /// only its state stops reaching the companion.
+    pub fn set_state_silent(&mut self, silent: bool) {
+        self.state_silent = silent;
+    }
+
+    /// Whether the state stream is off ([`MavAutopilot::set_state_silent`]).
+    pub fn state_silent(&self) -> bool {
+        self.state_silent
+    }
+
+    /// State samples the stream skipped while silent.
+    pub fn states_suppressed(&self) -> u64 {
+        self.states_suppressed
     }
 
     /// True while the offboard-loss failsafe holds the vehicle.
@@ -371,7 +395,11 @@ impl MavAutopilot {
                 self.next_hb_s = t + self.params.heartbeat_period_s;
             }
         }
-        if t + 1e-9 >= self.next_stream_s {
+        if t + 1e-9 >= self.next_stream_s && self.state_silent {
+            self.states_suppressed += 1;
+            let p = self.params.stream_period_s;
+            self.next_stream_s = ((t + 1e-9) / p).floor() * p + p;
+        } else if t + 1e-9 >= self.next_stream_s {
             let s = &self.vehicle.state;
             let st = StreamedState {
                 time_boot_ms: boot_ms(t),
@@ -1449,6 +1477,83 @@ mod tests {
         println!("emulator: {n} allocations in 2000 steps");
         assert_eq!(n, 0);
         assert_eq!(e.counters().targets_accepted, 2000);
+    }
+
+    /// `autopilot_silent`: while the state stream is off the companion
+    /// assembles no state (the vehicle still flies and the HEARTBEAT still
+    /// comes); once back on, the states resume at the stream's rate, with
+    /// the vehicle's time.
+    #[test]
+    fn a_silent_autopilot_streams_no_state_but_keeps_its_heartbeat() {
+        let mut e = emu(Some(KEY), [0.0, 0.0, -1.0], 500);
+        let mut l = companion(Some(KEY), 700);
+        let mut states = Vec::new();
+        let mut hb_silent = 0u64;
+        for k in 0..3000u64 {
+            let t = k as f64 * DT_S;
+            if k == 1000 {
+                e.set_state_silent(true);
+            }
+            if k == 2000 {
+                e.set_state_silent(false);
+            }
+            e.step(t, DT_S, [0.0; 3]);
+            let bytes = take(&mut e);
+            let hb = count_heartbeats(&bytes);
+            if (1000..2000).contains(&k) {
+                hb_silent += hb;
+            }
+            l.receive_observed(host_ns(t + DT_S), &bytes, |s| {
+                states.push((k, s.time_boot_ms))
+            });
+            l.consume_outbox(l.outbox().len());
+        }
+        let during = states
+            .iter()
+            .filter(|(k, _)| (1000..2000).contains(k))
+            .count();
+        let before = states.iter().filter(|(k, _)| *k < 1000).count();
+        let after = states.iter().filter(|(k, _)| *k >= 2000).count();
+        println!(
+            "silent autopilot: {before} states before, {during} while silent, {after} after, {} suppressed, {hb_silent} heartbeats while silent",
+            e.states_suppressed()
+        );
+        assert_eq!(during, 0);
+        assert!(before >= 190 && after >= 190, "{before} {after}");
+        assert!(e.states_suppressed() >= 190, "{}", e.states_suppressed());
+        assert!(hb_silent >= 1, "the heartbeat stopped too");
+        // back with the vehicle's own clock: the first state after is ~2.0 s
+        let first_after = states.iter().find(|(k, _)| *k >= 2000).unwrap().1;
+        assert!((2000..=2010).contains(&first_after), "{first_after}");
+        assert!(!e.state_silent());
+    }
+
+    /// HEARTBEAT frames in a byte stream (message id 0, MAVLink 2).
+    fn count_heartbeats(bytes: &[u8]) -> u64 {
+        let mut ep = Endpoint::new(
+            EndpointConfig {
+                system_id: 9,
+                component_id: 9,
+                link_id: 0,
+            },
+            Some(KEY),
+            1,
+        );
+        let mut rest = bytes;
+        let mut n = 0;
+        loop {
+            let used = ep.push(rest);
+            rest = &rest[used..];
+            while let Some(f) = ep.next_frame() {
+                if matches!(f.msg, Msg::Heartbeat(_)) {
+                    n += 1;
+                }
+            }
+            if rest.is_empty() || used == 0 {
+                break;
+            }
+        }
+        n
     }
 
     #[test]
