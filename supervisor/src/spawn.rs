@@ -13,6 +13,14 @@
 //! `out/supervisor_trace.csv` holds the vehicle position (with its
 //! acquisition time) and the setpoint (with its mode) at each check. The
 //! status/restart socket is described in `control.rs`.
+//!
+//! The scenario's `[[faults]]` (issue 17): the supervisor injects `kill`,
+//! `stop` and `link_loss` on the world's scenario clock (`inject`), the
+//! world injects its devices' faults; a fault this flight cannot inject is
+//! refused before anything starts. After the flight every fault is
+//! followed through the events and judged (`fault_checks`): `events.json`
+//! gets each fault's course (`faults`) and its checks (`fault_checks`),
+//! which also join the scenario's in `summary.json` (and its `pass`).
 
 // Declared here (main.rs is shared): the scenario's faults this supervisor
 // injects, and the judge of every injected fault, shared with the world
