@@ -65,6 +65,7 @@ fn link_loss_without_a_link_is_refused_at_its_line() {
     assert!(stderr.contains(&want), "want {want:?} in:\n{stderr}");
     // the kill of avoidance is injectable: not named
     assert!(!stderr.contains("`kill`"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&f.out);
 }
 
 #[test]
@@ -88,6 +89,7 @@ fn without_the_laser_on_a_serial_line_its_faults_are_refused_each_at_its_line() 
     }
     // laser_silent works in the direct hand-over too (the world stops its scans)
     assert!(!stderr.contains("`laser_silent`"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&f.out);
 }
 
 #[test]
@@ -115,6 +117,7 @@ fn the_world_refuses_a_laser_checksum_it_cannot_inject() {
     );
     assert!(stderr.contains(&want), "want {want:?} in:\n{stderr}");
     assert!(haptop_runtime::leftover_files(&f.domain).is_empty());
+    let _ = std::fs::remove_dir_all(&f.out);
 }
 
 /// A finished fault flight.
