@@ -780,6 +780,10 @@ impl Software {
     /// the autopilot's vehicle state (vehicle), unless a fault silences them.
     pub fn world_publish(&mut self, dev: DeviceState, veh: VehicleState) {
         let now = self.now_ns;
+        // the scanner rides on the vehicle
+        let src = self.emu.source_mut();
+        src.x_m = veh.x_m;
+        src.q_wxyz = veh.q_wxyz;
         if now >= self.device_silent_until_ns {
             self.g.device.publish(dev, now);
         }
