@@ -636,7 +636,7 @@ fn sim_in_process(s: Scenario, out: &std::path::Path, quiet: bool) -> Result<Exi
     let t0 = std::time::Instant::now();
     let (summary, f) = sim::fly_in_process(s, p, progress_bar(quiet, &label));
     let wall_s = t0.elapsed().as_secs_f64();
-    sim::report::write_outputs(out, &f.world.scenario, &summary, &f.rec.rows, &cp)
+    sim::write_in_process_outputs(out, &f, &summary, &cp)
         .with_context(|| format!("writing the flight outputs to {}", out.display()))?;
     print_summary(&summary);
     if !quiet {

@@ -22,13 +22,10 @@
 //! gets each fault's course (`faults`) and its checks (`fault_checks`),
 //! which also join the scenario's in `summary.json` (and its `pass`).
 
-// Declared here (main.rs is shared): the scenario's faults this supervisor
-// injects, and the judge of every injected fault, shared with the world
-// process and the in-process flight (it lives in the simulator's sources
-// and uses nothing of the crate it is compiled in).
-#[path = "../../services/sim/src/fault_checks.rs"]
-#[allow(dead_code)] // the rows' window and figures are the world's part
-pub(crate) mod fault_checks;
+// The scenario's faults this supervisor injects; the judge of every
+// injected fault is the simulator's (`sim::fault_checks`), shared with the
+// world process and the in-process flight.
+pub(crate) use sim::fault_checks;
 mod inject;
 
 pub use inject::{refuse as refuse_faults, Support as FaultSupport};
@@ -222,151 +219,7 @@ pub(crate) fn newest<T: TopicOf + Default>(sub: &mut Sub<T>) -> Option<u64> {
     t
 }
 
-/// One supervisor event as recorded in `events.json`.
-#[derive(Debug, Clone, Serialize, Default)]
-pub struct EventRecord {
-    /// CLOCK_MONOTONIC \[ns\].
-    pub t_ns: u64,
-    /// Since the supervisor started \[s\].
-    pub t_s: f64,
-    /// The process concerned ("" = supervisor-wide).
-    pub service: String,
-    /// `mode`, `exited`, `hung`, `restart-requested`, `restarted`,
-    /// `producing`, `intensity-exceeded`, `start-timeout`, `stall`,
-    /// `spawn-failed`, `world-ending` (the world announced the end of its
-    /// scenario); operator restarts: `successor-started`, `handover`
-    /// (the successor produces, the predecessor is told to stop),
-    /// `handover-failed`.
-    pub kind: String,
-    /// Mode entered (mode events).
-    #[serde(skip_serializing_if = "String::is_empty")]
-    pub mode: String,
-    /// Faults that caused it, by name.
-    #[serde(skip_serializing_if = "String::is_empty")]
-    pub faults: String,
-    /// Mode events: production time of the last valid joystick setpoint \[ns\].
-    #[serde(skip_serializing_if = "is_zero")]
-    pub last_valid_joy_ns: u64,
-    /// Mode events: `t_ns` of the SupervisorState sample that carried it \[ns\].
-    #[serde(skip_serializing_if = "is_zero")]
-    pub published_ns: u64,
-    /// Producing: `t_ns` of the first output sample \[ns\].
-    #[serde(skip_serializing_if = "is_zero")]
-    pub first_output_ns: u64,
-    /// Hung: output age; Producing: time since the fault was detected;
-    /// Stall: the gap \[ns\].
-    #[serde(skip_serializing_if = "is_zero")]
-    pub duration_ns: u64,
-    /// Restart attempt in the intensity window, exit status, pid…
-    #[serde(skip_serializing_if = "String::is_empty")]
-    pub detail: String,
-    /// Fault events (`fault-injected`, `fault-ended`, `fault-not-injected`):
-    /// the scenario fault's kind, target, `file:line:col` and index in the
-    /// scenario's `faults`.
-    #[serde(skip_serializing_if = "String::is_empty")]
-    pub fault_kind: String,
-    #[serde(skip_serializing_if = "String::is_empty")]
-    pub fault_target: String,
-    #[serde(skip_serializing_if = "String::is_empty")]
-    pub fault_at: String,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub fault_index: Option<usize>,
-}
-
-impl EventRecord {
-    /// A supervisor-side event (not from the failsafe) of `service` at `t_ns`.
-    pub(crate) fn at(t_ns: u64, t0: u64, service: &str, kind: &str) -> Self {
-        EventRecord {
-            t_ns,
-            t_s: t_ns.saturating_sub(t0) as f64 * 1e-9,
-            service: service.to_string(),
-            kind: kind.to_string(),
-            ..Default::default()
-        }
-    }
-}
-
-impl EventRecord {
-    /// This event with the fault fields (and detail) of `f`.
-    fn with_fault(self, f: &EventRecord) -> Self {
-        EventRecord {
-            fault_kind: f.fault_kind.clone(),
-            fault_target: f.fault_target.clone(),
-            fault_at: f.fault_at.clone(),
-            fault_index: f.fault_index,
-            detail: f.detail.clone(),
-            ..self
-        }
-    }
-}
-
-fn is_zero(v: &u64) -> bool {
-    *v == 0
-}
-
-pub(crate) fn record(e: &failsafe::Event, t0: u64) -> EventRecord {
-    use failsafe::EventKind as K;
-    let mut r = EventRecord {
-        t_ns: e.t_ns,
-        t_s: e.t_ns.saturating_sub(t0) as f64 * 1e-9,
-        service: e
-            .service
-            .and_then(|i| SERVICES.get(i))
-            .map(|s| s.name.to_string())
-            .unwrap_or_default(),
-        kind: String::new(),
-        mode: String::new(),
-        faults: String::new(),
-        last_valid_joy_ns: 0,
-        published_ns: 0,
-        first_output_ns: 0,
-        duration_ns: 0,
-        detail: String::new(),
-        ..Default::default()
-    };
-    r.kind = match e.kind {
-        K::Mode {
-            to,
-            faults,
-            last_valid_joy_ns,
-            ..
-        } => {
-            r.mode = to.as_str().into();
-            r.faults = crate::control::status::fault_names(faults);
-            r.last_valid_joy_ns = last_valid_joy_ns;
-            "mode"
-        }
-        K::Exited => "exited",
-        K::Hung { age_ns } => {
-            r.duration_ns = age_ns;
-            "hung"
-        }
-        K::RestartRequested => "restart-requested",
-        K::Restarted { attempt } => {
-            r.detail = format!("attempt {attempt} in the intensity window");
-            "restarted"
-        }
-        K::Producing {
-            first_output_ns,
-            down_ns,
-        } => {
-            r.first_output_ns = first_output_ns;
-            r.duration_ns = down_ns;
-            "producing"
-        }
-        K::IntensityExceeded { restarts } => {
-            r.detail = format!("{restarts} restarts in the window: stays down");
-            "intensity-exceeded"
-        }
-        K::StartTimeout => "start-timeout",
-        K::Stall { gap_ns } => {
-            r.duration_ns = gap_ns;
-            "stall"
-        }
-    }
-    .into();
-    r
-}
+pub(crate) use failsafe::record::{record, EventRecord};
 
 pub(crate) fn log_event(r: &EventRecord) {
     let mut line = format!("haptop: supervisor t={:.3}s {}", r.t_s, r.kind);

@@ -94,34 +94,7 @@ impl LinkRow {
 }
 
 /// Names of the set bits of an `ipc_types::fault` set ("-" when none).
-pub fn fault_names(bits: u32) -> String {
-    use ipc_types::fault::*;
-    const NAMES: [(u32, &str); 13] = [
-        (JOYSTICK_STALE, "joystick-stale"),
-        (LASER_STALE, "laser-stale"),
-        (VEHICLE_STALE, "vehicle-stale"),
-        (TRAJECTORY_STALE, "trajectory-stale"),
-        (AVOIDANCE_STALE, "avoidance-stale"),
-        (CONTROLLER_STALE, "controller-stale"),
-        (SERVICE_DOWN, "service-down"),
-        (INPUT_IMPLAUSIBLE, "input-implausible"),
-        (DEADLINE_MISS, "deadline-miss"),
-        (CRASH_LOOP, "crash-loop"),
-        (SUPERVISOR_STALE, "supervisor-stale"),
-        (DEVICE_STALE, "device-stale"),
-        (LINK_STALE, "link-stale"),
-    ];
-    let v: Vec<&str> = NAMES
-        .iter()
-        .filter(|(b, _)| bits & b != 0)
-        .map(|(_, n)| *n)
-        .collect();
-    if v.is_empty() {
-        "-".into()
-    } else {
-        v.join(",")
-    }
-}
+pub use failsafe::record::fault_names;
 
 /// The table as `haptop status` prints it.
 pub fn render(r: &StatusReport) -> String {

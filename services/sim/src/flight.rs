@@ -13,8 +13,8 @@ use crate::joystick::{DeviceParams, HandParams, Joystick};
 use crate::laser::{LaserModel, LaserParams};
 use crate::report::{Recorder, Row};
 use crate::scenario::Scenario;
-use crate::vehicle::{Vehicle, VehicleParams};
 pub use crate::software::{HopParams, Software};
+use crate::vehicle::{Vehicle, VehicleParams};
 use avoidance::AvoidParams;
 use controller::CtrlParams;
 use haptic::HapticParams;
@@ -221,12 +221,16 @@ impl Flight {
             .events
             .iter()
             .map(|e| match e {
-                F::Injected { t_ns, fault } => EventRecord {
+                F::Injected { t_ns, index, fault } => EventRecord {
                     t_ns: *t_ns,
                     t_s: scenario_s(*t_ns),
-                    service: fault.target.clone(),
+                    service: self.sw.injections[*index].process.clone(),
                     kind: "fault-injected".into(),
-                    detail: format!("{} for {} s ({})", fault.kind, fault.duration_s, fault.at),
+                    duration_ns: (fault.duration_s * 1e9) as u64,
+                    fault_kind: fault.kind.clone(),
+                    fault_target: fault.target.clone(),
+                    fault_at: fault.at.clone(),
+                    fault_index: Some(*index),
                     ..Default::default()
                 },
                 F::Supervisor(ev) => EventRecord {
@@ -242,6 +246,49 @@ impl Flight {
                 },
             })
             .collect()
+    }
+
+    /// Each injected fault's course through the events and its checks
+    /// (`crate::fault_checks`, the multi-process flight's judge).
+    pub fn judge_faults(
+        &self,
+        r_u_m: f64,
+    ) -> (
+        Vec<crate::fault_checks::Course>,
+        Vec<crate::fault_checks::FaultCheck>,
+    ) {
+        use crate::fault_checks as fc;
+        let records = self.event_records();
+        let events: Vec<fc::Ev> = records
+            .iter()
+            .map(|r| fc::Ev {
+                t_ns: r.t_ns,
+                service: &r.service,
+                kind: &r.kind,
+                mode: &r.mode,
+                last_valid_joy_ns: r.last_valid_joy_ns,
+                first_output_ns: r.first_output_ns,
+                gap_ns: if r.kind == "stall" { r.duration_ns } else { 0 },
+            })
+            .collect();
+        let rows = &self.rec.rows;
+        let flight_s = rows.last().map_or(0.0, |r| r.t_s);
+        let figures: Vec<Option<fc::Figures>> = self
+            .sw
+            .injections
+            .iter()
+            .map(|i| {
+                let w = fc::window_s(i.t_s, i.duration_s, flight_s);
+                Some(fc::figures(
+                    rows.iter().map(|r| (r.t_s, r.x, r.x_d, r.clearance_m)),
+                    w,
+                ))
+            })
+            .collect();
+        let t0 = self.started_ns.unwrap_or(crate::software::T0_NS);
+        let courses = fc::courses(&self.sw.injections, &events, &figures, t0);
+        let checks = fc::checks(&courses, r_u_m);
+        (courses, checks)
     }
 
     /// One 1 ms step of the whole closed loop.

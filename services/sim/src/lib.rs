@@ -4,7 +4,7 @@
 //! and the flight reports shared by both flight modes.
 
 pub mod autopilot;
-pub mod faults;
+pub mod fault_checks;
 pub mod flight;
 pub mod hokuyo;
 pub mod joystick;
@@ -29,7 +29,8 @@ pub fn check_params(p: &flight::FlightParams) -> CheckParams {
     }
 }
 
-/// Flies a scenario in process and returns its summary and recording.
+/// Flies a scenario in process and returns its summary (the scenario's
+/// checks and those of its injected faults) and the flight.
 pub fn fly_in_process(
     s: scenario::Scenario,
     p: flight::FlightParams,
@@ -38,14 +39,15 @@ pub fn fly_in_process(
     let cp = check_params(&p);
     let mut f = flight::Flight::new(s, p);
     f.run(progress);
-    let events = f.event_records();
-    let summary =
-        Summary::compute_with_events(&f.world.scenario, "in-process", &f.rec.rows, &cp, &events);
+    let mut summary = Summary::compute(&f.world.scenario, "in-process", &f.rec.rows, &cp);
+    let (_, checks) = f.judge_faults(cp.r_u_m);
+    summary.add_fault_checks(&checks);
     (summary, f)
 }
 
 /// Writes what an in-process flight leaves behind: summary.json,
-/// timeseries.csv, plot.svg and events.json.
+/// timeseries.csv, plot.svg and events.json (the events, and each injected
+/// fault's course and checks, as the multi-process flight writes them).
 pub fn write_in_process_outputs(
     dir: &std::path::Path,
     f: &flight::Flight,
@@ -53,6 +55,14 @@ pub fn write_in_process_outputs(
     cp: &CheckParams,
 ) -> std::io::Result<()> {
     report::write_outputs(dir, &f.world.scenario, summary, &f.rec.rows, cp)?;
-    let json = serde_json::to_string_pretty(&f.event_records()).map_err(std::io::Error::other)?;
+    let (courses, checks) = f.judge_faults(cp.r_u_m);
+    let j = serde_json::json!({
+        "scenario_t0_ns": f.started_ns.unwrap_or(software::T0_NS),
+        "safe_hover_events": f.sw.v.supervisor.latest.map_or(0, |s| s.safe_hover_events),
+        "events": f.event_records(),
+        "faults": courses,
+        "fault_checks": checks,
+    });
+    let json = serde_json::to_string_pretty(&j).map_err(std::io::Error::other)?;
     std::fs::write(dir.join("events.json"), json + "\n")
 }

@@ -87,11 +87,8 @@ use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-// The fault judge shared with the supervisor and the in-process flight
-// (plain data, no crate paths: see its header). The world uses its window
-// and figures; the supervisor the rest.
-#[allow(dead_code)]
-mod fault_checks;
+// The fault judge shared with the supervisor and the in-process flight.
+use sim::fault_checks;
 
 /// How long the flight software may take to come up \[s\].
 const STARTUP_TIMEOUT_S: f64 = 60.0;

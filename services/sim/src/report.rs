@@ -81,9 +81,6 @@ pub struct Summary {
     pub collision: bool,
     pub max_tracking_error_m: f64,
     pub checks: Vec<Check>,
-    /// What became of each injected fault (`[[faults]]`).
-    #[serde(skip_serializing_if = "Vec::is_empty")]
-    pub faults: Vec<crate::faults::FaultOutcome>,
     pub pass: bool,
 }
 
@@ -146,23 +143,8 @@ pub struct CheckParams {
 }
 
 impl Summary {
-    /// Computes the summary and the scenario's checks from a recording
-    /// without supervisor events (a scenario with faults then fails their
-    /// checks: see [`Summary::compute_with_events`]).
+    /// Computes the summary and the scenario's checks from a recording.
     pub fn compute(s: &Scenario, mode: &str, rows: &[Row], cp: &CheckParams) -> Summary {
-        Self::compute_with_events(s, mode, rows, cp, &[])
-    }
-
-    /// Computes the summary, the scenario's checks and each injected
-    /// fault's checks (`crate::faults`) from a recording and the flight's
-    /// events (`t_s` on the scenario clock).
-    pub fn compute_with_events(
-        s: &Scenario,
-        mode: &str,
-        rows: &[Row],
-        cp: &CheckParams,
-        events: &[failsafe::record::EventRecord],
-    ) -> Summary {
         let mut min_c = f64::INFINITY;
         let mut min_sc = f64::INFINITY;
         let mut max_te: f64 = 0.0;
@@ -216,8 +198,6 @@ impl Summary {
             }
             _ => {}
         }
-        let faults = crate::faults::outcomes(&s.faults, rows, events);
-        c.out.extend(crate::faults::checks(&s.faults, &faults));
         let pass = !collision && c.out.iter().all(|k| k.pass);
         Summary {
             scenario: s.name.clone(),
@@ -228,8 +208,21 @@ impl Summary {
             collision,
             max_tracking_error_m: r6(max_te),
             checks: c.out,
-            faults,
             pass,
+        }
+    }
+
+    /// Adds the checks of the injected faults (`crate::fault_checks`):
+    /// the flight passes only if they pass too.
+    pub fn add_fault_checks(&mut self, checks: &[crate::fault_checks::FaultCheck]) {
+        for c in checks {
+            self.checks.push(Check {
+                name: c.name.clone(),
+                value: c.value,
+                limit: c.limit.clone(),
+                pass: c.pass,
+            });
+            self.pass &= c.pass;
         }
     }
 

@@ -38,9 +38,9 @@ use crate::world::World as Obstacles;
 use failsafe::{Action, Event, Failsafe, Joy, Limits, Obs};
 use ipc_types::contract::limits;
 use ipc_types::{
-    svc, Aged, AttitudeCommand, DeviceCommand, DeviceState, JoystickSetpoint, LaserScan,
-    LinkState, Mode, ObstacleMap, ObstacleVelocity, Stamped, SupervisorState,
-    TrajectorySetpoint, VehicleState, SERVICES,
+    svc, Aged, AttitudeCommand, DeviceCommand, DeviceState, JoystickSetpoint, LaserScan, LinkState,
+    Mode, ObstacleMap, ObstacleVelocity, Stamped, SupervisorState, TrajectorySetpoint,
+    VehicleState, SERVICES,
 };
 use link::step::{GsLinkInputs, GsLinkState, Received, UavLinkInputs, UavLinkState};
 use link::wire::{Header, Kind, MapMsg};
@@ -193,10 +193,18 @@ pub enum Life {
 /// or the supervisor's.
 #[derive(Debug, Clone, PartialEq)]
 pub enum FlightEvent {
-    Injected { t_ns: u64, fault: Fault },
+    /// A fault injected (`index` into [`Software::injections`]).
+    Injected {
+        t_ns: u64,
+        index: usize,
+        fault: Fault,
+    },
     Supervisor(Event),
     /// A restarted process ran its first cycle.
-    Started { t_ns: u64, service: usize },
+    Started {
+        t_ns: u64,
+        service: usize,
+    },
 }
 
 pub use crate::flight::FlightParams;
@@ -300,6 +308,8 @@ pub struct Software {
     vehicle_silent_until_ns: u64,
     /// Every injected fault and every supervisor event, in order.
     pub events: Vec<FlightEvent>,
+    /// Every fault injected, as the fault judge takes them.
+    pub injections: Vec<crate::fault_checks::Injection>,
     /// The last output of the haptic loop (for the record).
     pub haptic_out: haptic::HapticOutput,
 }
@@ -368,6 +378,7 @@ impl Software {
             device_silent_until_ns: 0,
             vehicle_silent_until_ns: 0,
             events: Vec::with_capacity(64),
+            injections: Vec::new(),
             haptic_out: haptic::HapticOutput::default(),
             p,
         };
@@ -479,22 +490,36 @@ impl Software {
 
     /// Injects one fault now (what a scenario's `[[faults]]` entry does at
     /// its `t_s`): a process killed or stopped, a device silenced, the
-    /// link cut.
+    /// link cut. `kill` and `stop` of `link` hit the vehicle's end, as in
+    /// the multi-process flight (`fault_checks::process_of`).
     pub fn inject(&mut self, f: Fault) {
         let now = self.now_ns;
         let until = now + (f.duration_s * 1e9).round() as u64;
-        for name in crate::faults::target_services(&f.target) {
-            let Some(i) = SERVICES.iter().position(|s| s.name == *name) else {
-                continue;
-            };
+        let process = crate::fault_checks::process_of(&f.target)
+            .filter(|_| matches!(f.kind.as_str(), "kill" | "stop"))
+            .and_then(|n| SERVICES.iter().position(|s| s.name == n));
+        if let Some(i) = process {
             match f.kind.as_str() {
                 "kill" => self.kill(i),
-                "stop" if self.life[i] == Life::Running => {
+                _ if self.life[i] == Life::Running => {
                     self.life[i] = Life::Stopped { until_ns: until }
                 }
                 _ => {}
             }
         }
+        let lasting = f.kind != "kill";
+        self.injections.push(crate::fault_checks::Injection {
+            index: self.injections.len(),
+            kind: f.kind.clone(),
+            target: f.target.clone(),
+            at: f.at.clone(),
+            t_s: f.t_s,
+            duration_s: f.duration_s,
+            process: process.map_or("", |i| SERVICES[i].name).to_string(),
+            injected_ns: Some(now),
+            ended_ns: lasting.then_some(until),
+            note: "injected in process".into(),
+        });
         match f.kind.as_str() {
             "laser_checksum" => {
                 // every scan of the span has a bad line
@@ -519,7 +544,11 @@ impl Software {
             "autopilot_silent" => self.vehicle_silent_until_ns = until,
             _ => {}
         }
-        self.events.push(FlightEvent::Injected { t_ns: now, fault: f });
+        self.events.push(FlightEvent::Injected {
+            t_ns: now,
+            index: self.injections.len() - 1,
+            fault: f,
+        });
     }
 
     fn link_up(&self) -> bool {
@@ -573,7 +602,9 @@ impl Software {
         if every(period(svc::CONTROLLER)) {
             target = self.controller_cycle(now);
         }
-        if every(period(svc::TRAJECTORY)) && self.trajectory_cycle(now, trajectory::Cycle::Periodic { due_ns: now }) {
+        if every(period(svc::TRAJECTORY))
+            && self.trajectory_cycle(now, trajectory::Cycle::Periodic { due_ns: now })
+        {
             // a mode change wakes the controller at once
             if let Some(t) = self.controller_cycle(now) {
                 target = Some(t);
@@ -711,7 +742,6 @@ impl<S: ScanSource> laser::inproc::Device for Emulator<S> {
     }
 }
 
-
 impl Software {
     /// One check of the supervisor: observations from the topics and the
     /// processes' lives, the failsafe's step, the mode published, the
@@ -727,15 +757,33 @@ impl Software {
         obs.link_peer_ok = self.v.link.latest.map(|l| l.peer_ok != 0);
         let laser_health = (self.laser_health_t_ns > 0).then_some(self.laser_health_t_ns);
         let outputs: [(u32, Option<u64>); N] = [
-            (svc::HAPTIC, self.seen[ix(svc::HAPTIC)].newest(&self.g.joystick)),
+            (
+                svc::HAPTIC,
+                self.seen[ix(svc::HAPTIC)].newest(&self.g.joystick),
+            ),
             // the driver is judged by its health samples, not by its scans
             (svc::LASER, laser_health),
-            (svc::AVOIDANCE, self.seen[ix(svc::AVOIDANCE)].newest(&self.v.obstacle)),
-            (svc::TRAJECTORY, self.seen[ix(svc::TRAJECTORY)].newest(&self.v.setpoint)),
-            (svc::CONTROLLER, self.seen[ix(svc::CONTROLLER)].newest(&self.v.command)),
+            (
+                svc::AVOIDANCE,
+                self.seen[ix(svc::AVOIDANCE)].newest(&self.v.obstacle),
+            ),
+            (
+                svc::TRAJECTORY,
+                self.seen[ix(svc::TRAJECTORY)].newest(&self.v.setpoint),
+            ),
+            (
+                svc::CONTROLLER,
+                self.seen[ix(svc::CONTROLLER)].newest(&self.v.command),
+            ),
             (svc::SIM, obs.vehicle_t_ns),
-            (svc::GS_LINK, self.seen[ix(svc::GS_LINK)].newest(&self.g.link)),
-            (svc::UAV_LINK, self.seen[ix(svc::UAV_LINK)].newest(&self.v.link)),
+            (
+                svc::GS_LINK,
+                self.seen[ix(svc::GS_LINK)].newest(&self.g.link),
+            ),
+            (
+                svc::UAV_LINK,
+                self.seen[ix(svc::UAV_LINK)].newest(&self.v.link),
+            ),
         ];
         obs.procs[ix(svc::SIM)].alive_t_ns = self.g.device.t_ns();
         for (i, t) in outputs {
@@ -750,7 +798,8 @@ impl Software {
             self.events.push(FlightEvent::Supervisor(*e));
         }
         let changed = self.sup.mode != v.mode as u8;
-        let publish = changed || self.sup.alarm != v.alarm as u8 || self.sup_ticks.is_multiple_of(10);
+        let publish =
+            changed || self.sup.alarm != v.alarm as u8 || self.sup_ticks.is_multiple_of(10);
         self.sup_ticks += 1;
         self.sup.mode = v.mode as u8;
         self.sup.alarm = v.alarm as u8;
@@ -810,8 +859,11 @@ impl Software {
     /// before its scenario starts: a joystick setpoint, a trajectory
     /// setpoint and an attitude command, each fresh.
     pub fn producing(&self) -> bool {
-        let fresh = |t: Option<u64>| t.is_some_and(|t| self.now_ns.saturating_sub(t) <= 100 * MS_NS);
-        fresh(self.v.joystick.t_ns()) && fresh(self.v.setpoint.t_ns()) && fresh(self.v.command.t_ns())
+        let fresh =
+            |t: Option<u64>| t.is_some_and(|t| self.now_ns.saturating_sub(t) <= 100 * MS_NS);
+        fresh(self.v.joystick.t_ns())
+            && fresh(self.v.setpoint.t_ns())
+            && fresh(self.v.command.t_ns())
     }
 }
 
@@ -830,7 +882,8 @@ impl Software {
     }
 
     fn arrive_ns(&self) -> Option<u64> {
-        self.link_up().then_some(self.now_ns + self.hop.link_delay_ns)
+        self.link_up()
+            .then_some(self.now_ns + self.hop.link_delay_ns)
     }
 
     /// gs-link's tick: the setpoint to send up, and its link health.
@@ -861,22 +914,54 @@ impl Software {
             return;
         };
         if let Some((h, v)) = self.down_vehicle.recv(now) {
-            if let Ok(v) = gs.on_vehicle_state(&Received { header: h, body: &v, rx_ns: now }, Some(0), now) {
+            if let Ok(v) = gs.on_vehicle_state(
+                &Received {
+                    header: h,
+                    body: &v,
+                    rx_ns: now,
+                },
+                Some(0),
+                now,
+            ) {
                 self.g.vehicle.publish_stamped(v);
             }
         }
         if let Some((h, t)) = self.down_setpoint.recv(now) {
-            if let Ok(t) = gs.on_trajectory(&Received { header: h, body: &t, rx_ns: now }, Some(0), now) {
+            if let Ok(t) = gs.on_trajectory(
+                &Received {
+                    header: h,
+                    body: &t,
+                    rx_ns: now,
+                },
+                Some(0),
+                now,
+            ) {
                 self.g.setpoint.publish_stamped(t);
             }
         }
         if let Some((h, s)) = self.down_supervisor.recv(now) {
-            if let Ok(s) = gs.on_supervisor(&Received { header: h, body: &s, rx_ns: now }, Some(0), now) {
+            if let Ok(s) = gs.on_supervisor(
+                &Received {
+                    header: h,
+                    body: &s,
+                    rx_ns: now,
+                },
+                Some(0),
+                now,
+            ) {
                 self.g.supervisor.publish_stamped(s);
             }
         }
         if let Some((h, m)) = self.down_map.recv(now) {
-            if let Ok(m) = gs.on_map(&Received { header: h, body: &m, rx_ns: now }, Some(0), now) {
+            if let Ok(m) = gs.on_map(
+                &Received {
+                    header: h,
+                    body: &m,
+                    rx_ns: now,
+                },
+                Some(0),
+                now,
+            ) {
                 let m = *m;
                 self.g.map.publish_stamped(m);
             }
@@ -931,7 +1016,12 @@ impl Software {
             },
             now,
         );
-        let (vs, tr, su, map) = (out.vehicle_state, out.trajectory, out.supervisor, out.map.copied());
+        let (vs, tr, su, map) = (
+            out.vehicle_state,
+            out.trajectory,
+            out.supervisor,
+            out.map.copied(),
+        );
         if k.is_multiple_of(SERVICES[ix(svc::UAV_LINK)].period_us / 1_000) {
             let mut ls = LinkState::default();
             uav.monitor.fill(now, &mut ls);

@@ -18,34 +18,49 @@
 //! Inside d*, the second test: safe hover entered while avoidance holds the
 //! vehicle off the wall against the operator's push must not jolt it.
 
+use ipc_types::Mode;
 use sim::flight::{Flight, FlightParams};
-use sim::scenario::Scenario;
+use sim::scenario::{Fault, Scenario};
 
 /// |a − b| \[m\].
 fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
     haptop_core::v3(a).metric_distance(&haptop_core::v3(b))
 }
 
-/// The `wall` flight, in safe hover from `t_entry_s` on, and its speed at
-/// the entry \[m/s\].
-fn safe_hover_at(t_entry_s: f64) -> (Flight, f64) {
+/// The `wall` flight with the WiFi link cut at `t_cut_s` for good, flown
+/// until the supervisor's safe hover reaches the vehicle (the real path:
+/// the uav-link stops publishing setpoints, the supervisor declares the
+/// link lost after `JOYSTICK_MAX_AGE_NS`, the generator and the controller
+/// are woken by the mode events), and the vehicle's speed then \[m/s\].
+fn safe_hover_at(t_cut_s: f64) -> (Flight, f64) {
     let s = Scenario::load("wall").unwrap();
     let mut f = Flight::new(s, FlightParams::default());
-    while f.world.t_s() < t_entry_s {
+    while f.world.t_s() < t_cut_s {
         f.step();
     }
-    f.sw.safe_hover = true;
+    f.sw.inject(Fault {
+        t_s: t_cut_s,
+        kind: "link_loss".into(),
+        target: "link".into(),
+        duration_s: 60.0,
+        at: "safe_hover.rs".into(),
+    });
+    while f.sw.mode() != Mode::SafeHover {
+        f.step();
+        assert!(f.world.t_s() < t_cut_s + 0.1, "no safe hover within 100 ms");
+    }
     let speed = haptop_core::v3(f.world.vehicle.state.v_mps).norm();
     (f, speed)
 }
 
-/// Max |x(t) − x(t_entry)| over the `hold_s` after safe hover at `t_entry_s`,
-/// and the speed at entry.
-fn hold_after(t_entry_s: f64, hold_s: f64) -> (f64, f64) {
-    let (mut f, speed) = safe_hover_at(t_entry_s);
+/// Max |x(t) − x(t_entry)| over the `hold_s` after safe hover entered for a
+/// link cut at `t_cut_s`, and the speed at entry.
+fn hold_after(t_cut_s: f64, hold_s: f64) -> (f64, f64) {
+    let (mut f, speed) = safe_hover_at(t_cut_s);
     let x0 = f.world.vehicle.state.x_m;
+    let t0 = f.world.t_s();
     let mut max: f64 = 0.0;
-    while f.world.t_s() < t_entry_s + hold_s {
+    while f.world.t_s() < t0 + hold_s {
         f.step();
         max = max.max(dist(f.world.vehicle.state.x_m, x0));
     }
@@ -67,25 +82,28 @@ fn safe_hover_holds_within_10cm_at_every_phase_of_the_approach() {
         "worst hold {:.4} m (entry at {:.1} s, {:.3} m/s)",
         worst.0, worst.1, worst.2
     );
-    assert!(worst.0 < 0.0975, "{worst:?}");
+    assert!(worst.0 < 0.10, "{worst:?}");
 }
 
-/// Entry at `t_entry_s`, then `hold_s` of safe hover: (max |x − x_d|, max
+/// Link cut at `t_cut_s`, then `hold_s` of safe hover: (max |x − x_d|, max
 /// |z − z_entry|, speed at entry, avoidance distance d_min at entry, the
 /// smallest d_min during the hold, d_min at the end).
-fn wall_entry(t_entry_s: f64, hold_s: f64) -> (f64, f64, f64, f64, f64, f64) {
-    let (mut f, speed) = safe_hover_at(t_entry_s);
+fn wall_entry(t_cut_s: f64, hold_s: f64) -> (f64, f64, f64, f64, f64, f64) {
+    let (mut f, speed) = safe_hover_at(t_cut_s);
+    let d_min = |f: &Flight| f.sw.v.obstacle.latest.map_or(f64::INFINITY, |o| o.d_min_m);
+    let x_d = |f: &Flight| f.sw.v.setpoint.latest.map_or([f64::NAN; 3], |s| s.x_d_m);
     let z0 = f.world.vehicle.state.x_m[2];
-    let d0 = f.sw.d_min_m;
+    let d0 = d_min(&f);
+    let t0 = f.world.t_s();
     let (mut dev, mut dz, mut d_low): (f64, f64, f64) = (0.0, 0.0, d0);
-    while f.world.t_s() < t_entry_s + hold_s {
+    while f.world.t_s() < t0 + hold_s {
         f.step();
         let x = f.world.vehicle.state.x_m;
-        dev = dev.max(dist(x, f.sw.traj_out.x_d));
+        dev = dev.max(dist(x, x_d(&f)));
         dz = dz.max((x[2] - z0).abs());
-        d_low = d_low.min(f.sw.d_min_m);
+        d_low = d_low.min(d_min(&f));
     }
-    (dev, dz, speed, d0, d_low, f.sw.d_min_m)
+    (dev, dz, speed, d0, d_low, d_min(&f))
 }
 
 /// The operator pushes toward the wall and avoidance holds the vehicle at

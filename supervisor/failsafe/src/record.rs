@@ -79,6 +79,17 @@ pub struct EventRecord {
     /// Restart attempt in the intensity window, exit status, pid…
     #[serde(default, skip_serializing_if = "String::is_empty")]
     pub detail: String,
+    /// Fault events (`fault-injected`, `fault-ended`, `fault-not-injected`):
+    /// the scenario fault's kind, target, `file:line:col` and index in the
+    /// scenario's `faults`.
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub fault_kind: String,
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub fault_target: String,
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub fault_at: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fault_index: Option<usize>,
 }
 
 impl EventRecord {
@@ -90,6 +101,20 @@ impl EventRecord {
             service: service.to_string(),
             kind: kind.to_string(),
             ..Default::default()
+        }
+    }
+}
+
+impl EventRecord {
+    /// This event with the fault fields (and detail) of `f`.
+    pub fn with_fault(self, f: &EventRecord) -> Self {
+        EventRecord {
+            fault_kind: f.fault_kind.clone(),
+            fault_target: f.fault_target.clone(),
+            fault_at: f.fault_at.clone(),
+            fault_index: f.fault_index,
+            detail: f.detail.clone(),
+            ..self
         }
     }
 }
@@ -116,6 +141,7 @@ pub fn record(e: &Event, t0: u64) -> EventRecord {
         first_output_ns: 0,
         duration_ns: 0,
         detail: String::new(),
+        ..Default::default()
     };
     r.kind = match e.kind {
         K::Mode {
@@ -160,4 +186,3 @@ pub fn record(e: &Event, t0: u64) -> EventRecord {
     .into();
     r
 }
-
