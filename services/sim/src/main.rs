@@ -78,8 +78,7 @@
 use haptop_runtime::{ipc, now_ns, IpcNode, Pub, RtSettings, ServiceLoop, Sub};
 use ipc_types::*;
 use sim::flight::{quat, FlightParams, World, DT_S};
-use sim::hokuyo::{Emulator, EmulatorParams, LaserFault, ScanSource, ScheduledLaserFault, N_STEPS};
-use sim::laser::LaserModel;
+use sim::hokuyo::{Emulator, EmulatorParams, LaserFault, ScheduledLaserFault};
 use sim::mav_autopilot::{MavAutopilot, MavAutopilotParams};
 use sim::report::{Recorder, Row, Summary};
 use sim::scenario::Scenario;
@@ -92,10 +91,7 @@ use sim::fault_checks;
 
 /// How long the flight software may take to come up \[s\].
 const STARTUP_TIMEOUT_S: f64 = 60.0;
-/// The emulated haptic device keeps applying the last force command for this
-/// long \[ns\], then goes limp (zero force): a device-side watchdog, as a real
-/// device has, so that a host hiccup does not drop the gravity compensation.
-const DEVICE_COMMAND_MAX_AGE_NS: u64 = 100_000_000;
+
 const STARTUP_FRESH_NS: u64 = 100_000_000;
 
 struct Args {
@@ -207,19 +203,6 @@ impl Ports {
     }
 }
 
-/// The world's state as the flight software sees it.
-fn vehicle_sample(w: &World) -> VehicleState {
-    let s = &w.vehicle.state;
-    VehicleState {
-        x_m: s.x_m,
-        v_mps: s.v_mps,
-        q_wxyz: s.q_wxyz,
-        omega_radps: s.omega_radps,
-        failsafe: w.autopilot.failsafe_active() as u8,
-        ..VehicleState::zeroed()
-    }
-}
-
 /// One recorded instant: ground truth plus the latest published outputs.
 fn row(t_s: f64, w: &World, p: &Ports) -> Row {
     let s = &w.vehicle.state;
@@ -267,22 +250,7 @@ fn row(t_s: f64, w: &World, p: &Ports) -> Row {
     }
 }
 
-/// The Hokuyo's ranges: the world's laser model ray-cast at the live
-/// vehicle pose (moved before each emulator poll).
-struct LiveScan {
-    world: sim::world::World,
-    model: LaserModel,
-    x_m: [f64; 3],
-    q_wxyz: [f64; 4],
-    t_s: f64,
-}
-
-impl ScanSource for LiveScan {
-    fn scan(&mut self, _step0_ns: u64, _sensor_ms: u32, out_mm: &mut [u32; N_STEPS]) {
-        self.model
-            .scan(&self.world, self.t_s, self.x_m, self.q_wxyz, out_mm);
-    }
-}
+use sim::software::LiveScan;
 
 /// What the sensor's USB side buffers while nobody reads \[bytes\].
 const LASER_MAX_PENDING: usize = 16 * 1024;
@@ -918,7 +886,7 @@ impl SimProc {
             // an unplugged device applies no force
             let force = p
                 .device_cmd
-                .fresh(wake_ns, DEVICE_COMMAND_MAX_AGE_NS)
+                .fresh(wake_ns, ipc_types::max_age::device::COMMAND_NS)
                 .filter(|_| !off.joystick)
                 .map(|c| c.force_n)
                 .unwrap_or([0.0; 3]);
@@ -966,7 +934,7 @@ impl SimProc {
             l.serve(wake_ns, s.x_m, s.q_wxyz, self.world.t_s());
         }
         if let Some(vp) = p.vehicle_state.as_mut().filter(|_| !off.vehicle_state) {
-            let mut vs = vehicle_sample(&self.world);
+            let mut vs = self.world.vehicle_sample();
             let _ = vp.publish(&mut vs);
         }
         if !off.joystick {
