@@ -594,9 +594,12 @@ fn bridge(bin: &str, s: Setup, node: &IpcNode) -> Result<(), String> {
     );
     core.pubs.clear();
     lanes.close();
-    if let Some(p) = probe.running.take() {
-        let _ = p.join();
-    }
+    // A probe still dialling is not waited for: its `zenoh::open` blocks
+    // for the connect timeout when the vehicle's end is gone (at the end of
+    // a flight it is), which held the stop past systemd's and the
+    // supervisor's grace (3 s) about once in ten flights. Its session dies
+    // with the process.
+    drop(probe.running.take());
     drop(io);
     drop(core);
     drop(health_pub);

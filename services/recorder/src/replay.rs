@@ -6,7 +6,7 @@
 //! The avoidance service runs one cycle per recorded `ObstacleVelocity`
 //! (100 Hz). Each cycle is replayed with `now` = that sample's `t_ns` and
 //! the latest input of each topic the service could have seen then,
-//! through the service's own per-cycle step (`avoidance::cycle`, which its
+//! through the service's own per-cycle step (`avoidance::AvoidanceState::step`, which its
 //! process shell runs too) with the service's freshness limits.
 //!
 //! Which inputs a cycle saw is known up to a few microseconds only: an
@@ -35,17 +35,9 @@
 //! comparison at evenly spaced times.
 
 use crate::read::{Rec, Recording};
-use avoidance::cycle::{AvoidanceState, CycleInputs};
-use avoidance::AvoidParams;
-use haptop_runtime::is_fresh;
+use avoidance::{AvoidParams, AvoidanceInputs, AvoidanceState};
 use ipc_types::*;
 use std::collections::HashMap;
-
-/// The avoidance service's age limits, from its library (the same
-/// constants its process shell uses).
-pub use avoidance::cycle::{
-    JOYSTICK_MAX_AGE_NS, LASER_MAX_AGE_NS, TRAJECTORY_MAX_AGE_NS, VEHICLE_MAX_AGE_NS,
-};
 
 /// How the comparison is judged.
 #[derive(Debug, Clone, Copy)]
@@ -113,18 +105,18 @@ pub struct ReplayReport {
     pub pass: bool,
 }
 
-/// The avoidance service's own per-cycle step and state
-/// (`avoidance::cycle`), fed with recorded samples.
+/// The avoidance service's own step and state (`avoidance::AvoidanceState`,
+/// what its process shell runs), fed with recorded samples.
 #[derive(Clone)]
 struct State(AvoidanceState);
 
 impl State {
-    fn new() -> Self {
-        State(AvoidanceState::new())
+    fn new(p: &AvoidParams) -> Self {
+        State(AvoidanceState::new(*p))
     }
 
-    /// One cycle at `now` with the latest input of each topic: the
-    /// service's freshness limits, then exactly its step.
+    /// One cycle at `now` with the latest input of each topic, each with
+    /// its age: the step judges them against its own limits, as in flight.
     fn cycle(
         &mut self,
         now: u64,
@@ -132,16 +124,14 @@ impl State {
         veh: Option<&VehicleState>,
         sp: Option<&TrajectorySetpoint>,
         joy: Option<&JoystickSetpoint>,
-        p: &AvoidParams,
     ) -> ObstacleVelocity {
-        let fresh = |t: u64, max: u64| is_fresh(t, now, max);
-        let inputs = CycleInputs {
-            scan: scan.filter(|s| fresh(s.t_ns, LASER_MAX_AGE_NS)),
-            vehicle: veh.filter(|v| fresh(v.t_ns, VEHICLE_MAX_AGE_NS)),
-            setpoint: sp.filter(|s| fresh(s.t_ns, TRAJECTORY_MAX_AGE_NS)),
-            joystick: joy.filter(|j| fresh(j.t_ns, JOYSTICK_MAX_AGE_NS)),
+        let inputs = AvoidanceInputs {
+            scan: Aged::at(scan, now),
+            vehicle: Aged::at(veh, now),
+            setpoint: Aged::at(sp, now),
+            joystick: Aged::at(joy, now),
         };
-        self.0.step(&inputs, p).vel
+        self.0.step(&inputs, now).vel
     }
 }
 
@@ -293,7 +283,7 @@ pub fn replay_avoidance(rec: &mut Recording, o: &ReplayOptions) -> Result<Replay
         ..Default::default()
     };
     let p = &o.params;
-    let mut state = State::new();
+    let mut state = State::new(p);
     let t_first = outs[0].sample.t_ns;
     // The service ran before the recording began: warm up after its first
     // projected scan.
@@ -315,7 +305,7 @@ pub fn replay_avoidance(rec: &mut Recording, o: &ReplayOptions) -> Result<Replay
                 rep.restarts += 1;
                 // (a restarted service gets each topic's newest sample as
                 // history: the streams carry on)
-                state = State::new();
+                state = State::new(p);
                 warm_until = None;
             } else if out.seq > pseq + 1 {
                 // cycles the recorder missed: replayed at evenly spaced times
@@ -337,7 +327,6 @@ pub fn replay_avoidance(rec: &mut Recording, o: &ReplayOptions) -> Result<Replay
                         vehs.get(c[1]),
                         sps.get(c[2]),
                         joys.get(c[3]),
-                        p,
                     );
                     scans.commit(c[0]);
                     vehs.commit(c[1]);
@@ -367,7 +356,7 @@ pub fn replay_avoidance(rec: &mut Recording, o: &ReplayOptions) -> Result<Replay
                 for &sp in cp.iter().rev() {
                     for &j in cj.iter().rev() {
                         let mut st = state.clone();
-                        let y = st.cycle(b, scans.get(s), vehs.get(v), sps.get(sp), joys.get(j), p);
+                        let y = st.cycle(b, scans.get(s), vehs.get(v), sps.get(sp), joys.get(j));
                         let sc = score(diffs(out, &y));
                         if best.as_ref().is_none_or(|bst| sc < bst.0) {
                             best = Some((sc, [s, v, sp, j], st, y));
