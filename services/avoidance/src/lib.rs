@@ -108,6 +108,31 @@ pub struct AvoidParams {
     /// Remembered features farther than this from the vehicle are dropped
     /// \[m\]. Default 3.0, range [0, 30].
     pub blind_memory_range_m: f64,
+    /// Deceleration the vehicle is assumed to brake at in the braking limit
+    /// ([`brake_limit`], issue 18) \[m/s²\]. Default 3.5, range (0, 50].
+    /// Below `trajectory.a_ref_max_mps2` (5.0, the bound on `ẍ_d`), so that
+    /// the reference brakes as assumed and the controller keeps the rest of
+    /// its 35° tilt cone (`g tan 35° = 6.87 m/s²`) for wind and tracking.
+    pub brake_decel_mps2: f64,
+    /// Time the vehicle flies on at its speed before it brakes \[s\]: the
+    /// scan → attitude latency (a scan is up to 25 ms old when projected,
+    /// one avoidance and one trajectory cycle of 5 ms, the filter (5) of
+    /// 1/k_ob = 50 ms) plus the autopilot's attitude lag (≈ 0.1 s). Default
+    /// 0.2, range [0, 2].
+    pub brake_latency_s: f64,
+    /// Clearance kept beyond `r_u_m` by the braking limit \[m\]: the
+    /// vehicle's path tube has radius `r_u_m + brake_buffer_m`, and the
+    /// vehicle stops `brake_buffer_m` outside r_u of the first feature in
+    /// it (covers the tracking error at a stop). Default 0.05, range
+    /// [0, 2]: keep `r_u + buffer` below half the narrowest corridor to be
+    /// flown (1.2 m).
+    pub brake_buffer_m: f64,
+    /// The spike filter never drops a return closer than this \[m\]
+    /// (issue 18): a thin pole near the vehicle may give a single return.
+    /// Default 2.5 = d_crit + braking distance from v_max at
+    /// `brake_decel_mps2` with `brake_latency_s` (1.0 + 0.57 + 0.4) plus a
+    /// scan's travel, range [0, 100].
+    pub spike_keep_within_m: f64,
 }
 
 impl Default for AvoidParams {
@@ -131,6 +156,10 @@ impl Default for AvoidParams {
             blind_fine_speed_mps: 0.5,
             blind_memory_s: 1.0,
             blind_memory_range_m: 3.0,
+            brake_decel_mps2: 3.5,
+            brake_latency_s: 0.2,
+            brake_buffer_m: 0.05,
+            spike_keep_within_m: 2.5,
         }
     }
 }
@@ -267,6 +296,34 @@ impl AvoidParams {
             cs::cc(0.0, 30.0),
             "remembered features farther than this are dropped",
             blind_memory_range_m
+        ),
+        cs::param_f!(
+            "brake_decel_mps2",
+            "m/s^2",
+            cs::oc(0.0, 50.0),
+            "deceleration assumed by the braking limit (< trajectory.a_ref_max_mps2)",
+            brake_decel_mps2
+        ),
+        cs::param_f!(
+            "brake_latency_s",
+            "s",
+            cs::cc(0.0, 2.0),
+            "scan to attitude latency plus attitude lag, flown before braking",
+            brake_latency_s
+        ),
+        cs::param_f!(
+            "brake_buffer_m",
+            "m",
+            cs::cc(0.0, 2.0),
+            "clearance beyond r_u_m kept by the braking limit",
+            brake_buffer_m
+        ),
+        cs::param_f!(
+            "spike_keep_within_m",
+            "m",
+            cs::cc(0.0, 100.0),
+            "the spike filter never drops a return closer than this",
+            spike_keep_within_m
         ),
     ];
 }
@@ -412,6 +469,38 @@ impl AvoidParams {
             self.blind_min_displacement_m,
             0.0,
             5.0,
+            false,
+            false,
+        )?;
+        check(
+            "brake_decel_mps2 [m/s^2]",
+            self.brake_decel_mps2,
+            0.0,
+            50.0,
+            true,
+            false,
+        )?;
+        check(
+            "brake_latency_s [s]",
+            self.brake_latency_s,
+            0.0,
+            2.0,
+            false,
+            false,
+        )?;
+        check(
+            "brake_buffer_m [m]",
+            self.brake_buffer_m,
+            0.0,
+            2.0,
+            false,
+            false,
+        )?;
+        check(
+            "spike_keep_within_m [m]",
+            self.spike_keep_within_m,
+            0.0,
+            100.0,
             false,
             false,
         )?;
@@ -779,7 +868,10 @@ pub fn project_scan(
         // +∞ or finite: the rounded difference is monotonic, so the nearer
         // neighbour decides).
         let r_near = if r_next < r_prev { r_next } else { r_prev };
-        if r_near - r > jump {
+        // Never drop a return the vehicle could reach before it stops
+        // (issue 18): a thin pole near the vehicle may give one return.
+        let within_reach = r < p.spike_keep_within_m;
+        if r_near - r > jump && !within_reach {
             st.n_spike += 1;
             xy[i] = NONE;
             continue;
@@ -818,6 +910,119 @@ pub fn chi(d_m: f64, p: &AvoidParams) -> f64 {
     } else {
         p.v_max_mps * (p.d_crit_m - p.r_u_m) / p.eps_m.max(d_m - p.r_u_m)
     }
+}
+
+/// Speed \[m/s\] from which the vehicle stops within `l_m` \[m\]: it flies
+/// on for `τ = brake_latency_s`, then brakes at `a = brake_decel_mps2`:
+/// `v τ + v²/(2a) = l`, i.e. `v = −aτ + √((aτ)² + 2 a l)`; 0 for `l ≤ 0`.
+pub fn brake_speed(l_m: f64, p: &AvoidParams) -> f64 {
+    let a = p.brake_decel_mps2;
+    let at = a * p.brake_latency_s;
+    if l_m > 0.0 {
+        (at * at + 2.0 * a * l_m).sqrt() - at
+    } else {
+        0.0
+    }
+}
+
+/// The braking limit (issue 18, a departure from Eqs. (7)(8)(23)) on a
+/// velocity `v` \[m/s\] (x-y) flown from `from` \[m\]: for every feature
+/// (scan and blind memory) in the path tube of radius `R = r_u_m +
+/// brake_buffer_m` ahead along `v` (`d∥ > 0`, `d⊥ < R`), the speed toward
+/// it, `v·η` (η the unit vector from `from` to it, `d` its distance), may
+/// be at most [`brake_speed`]`(d − R)`: the speed from which the vehicle,
+/// after `brake_latency_s` and braking at `brake_decel_mps2`, stops
+/// `brake_buffer_m` outside r_u of it. The approach component of the most
+/// violated constraint is removed, up to [`BRAKE_PASSES`] times (a corner
+/// has two). Only approach is ever removed: a retreat or a motion along a
+/// wall is kept.
+///
+/// Why: (23) stops the setpoint at d_crit from a lone wall, but (8)
+/// averages over every feature within d*, so a pole with three returns
+/// beside a wall with hundreds adds a hundredth of its χ; and the linear
+/// ramp of (23) from d* to d_crit asks, from v_max, for `v_max²/(d* −
+/// d_crit)` = 8 m/s², beyond the tilt cone. Neither holds the vehicle off.
+/// This limit needs no average (one feature in the tube is enough), brakes
+/// at what the airframe gives and flies the latency first: a margin that
+/// grows with the speed, measured from the vehicle (which covers its
+/// tracking error). Features beside the path (the walls of a corridor
+/// flown along) do not limit it. No allocation.
+pub fn brake_limit(
+    f: &Features,
+    mem: &BlindMemory,
+    from: [f64; 3],
+    v: [f64; 2],
+    p: &AvoidParams,
+) -> [f64; 2] {
+    let mut v = v;
+    if !(from[0].is_finite() && from[1].is_finite() && v[0].is_finite() && v[1].is_finite()) {
+        return v;
+    }
+    let r = p.r_u_m + p.brake_buffer_m;
+    let r2 = r * r;
+    for _ in 0..BRAKE_PASSES {
+        let n = v[0].hypot(v[1]);
+        if n <= 0.0 {
+            break;
+        }
+        let (ux, uy) = (v[0] / n, v[1] / n);
+        let mut worst = 0.0;
+        let mut eta = [0.0, 0.0];
+        let pts = f.xy_m[..f.n.min(MAX_BEAMS)]
+            .iter()
+            .chain(mem.xy_m[..mem.n.min(MAX_BEAMS)].iter());
+        for xy in pts {
+            let (dx, dy) = (xy[0] - from[0], xy[1] - from[1]);
+            let along = dx * ux + dy * uy;
+            let side = dx * uy - dy * ux;
+            // ahead and in the tube; NaN (no feature) fails both compares
+            if along > 0.0 && side * side < r2 {
+                let d = dx.hypot(dy);
+                let approach = along * n / d;
+                let viol = approach - brake_speed(d - r, p);
+                if viol > worst {
+                    worst = viol;
+                    eta = [dx / d, dy / d];
+                }
+            }
+        }
+        if worst <= 0.0 {
+            break;
+        }
+        v = [v[0] - worst * eta[0], v[1] - worst * eta[1]];
+    }
+    v
+}
+
+/// Most constraints [`brake_limit`] enforces one after the other.
+pub const BRAKE_PASSES: usize = 3;
+
+/// Applies [`brake_limit`] to the velocity the setpoint will fly, `push +
+/// v_ob` (`push` \[m/s\] = the operator's part `ẋ̂_r` of Eq. (6)): that
+/// velocity is first saturated at `v_max_mps` (as the trajectory generator
+/// bounds `ẋ_d`; saturating here keeps its direction the one the limit
+/// judged), then limited. Returns the new `v_ob` \[m/s\] (x-y; z = 0): the
+/// limited velocity less `push`. Non-finite input returns `v_ob`
+/// unchanged.
+pub fn apply_brake_limit(
+    f: &Features,
+    mem: &BlindMemory,
+    from: [f64; 3],
+    push: [f64; 3],
+    v_ob: [f64; 3],
+    p: &AvoidParams,
+) -> [f64; 3] {
+    let mut v = [push[0] + v_ob[0], push[1] + v_ob[1]];
+    let speed = v[0].hypot(v[1]);
+    if !speed.is_finite() {
+        return v_ob;
+    }
+    if speed > p.v_max_mps {
+        let k = p.v_max_mps / speed;
+        v = [v[0] * k, v[1] * k];
+    }
+    let v = brake_limit(f, mem, from, v, p);
+    [v[0] - push[0], v[1] - push[1], 0.0]
 }
 
 /// Output of [`v_ob()`].

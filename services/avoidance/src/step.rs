@@ -69,6 +69,11 @@ pub struct AvoidanceState {
     /// (seq, t_ns) of the last scan projected.
     last_scan: (u64, u64),
     scan_ok: bool,
+    /// The operator's part of the setpoint velocity, `ẋ̂_r` of Eq. (4)
+    /// \[m/s\], from the rate of the published `x̂_r`, and the setpoint
+    /// `(t_ns, x̂_r)` it was taken from (see [`Self::push_of`]).
+    push: [f64; 3],
+    push_from: (u64, [f64; 3]),
 }
 
 impl AvoidanceState {
@@ -84,7 +89,43 @@ impl AvoidanceState {
             have_features: false,
             last_scan: (0, 0),
             scan_ok: false,
+            push: [0.0; 3],
+            push_from: (0, [0.0; 3]),
         }
+    }
+
+    /// `ẋ̂_r` of Eq. (4) \[m/s\] behind the setpoint `s`: the rate of its
+    /// `x̂_r` since the last setpoint seen (the generator integrates
+    /// `x̂_r += ẋ̂_r dt`, so over one of its steps this is `ẋ̂_r` exactly),
+    /// saturated at v_max (a safe-hover entry re-bases `x̂_r`). Not
+    /// `v_d − v̂_ob`: the published `ẋ_d` is bounded (|ẋ_d| ≤ v_max), so
+    /// that difference is not the operator's push once repulsion is
+    /// large. The same setpoint again keeps the last value.
+    fn push_of(&mut self, s: &TrajectorySetpoint) -> [f64; 3] {
+        let (t0, x0) = self.push_from;
+        if s.t_ns != t0 {
+            if t0 != 0 && s.t_ns > t0 && s.t_ns - t0 <= 100_000_000 {
+                let dt = (s.t_ns - t0) as f64 * 1e-9;
+                let v = [
+                    (s.xr_hat_m[0] - x0[0]) / dt,
+                    (s.xr_hat_m[1] - x0[1]) / dt,
+                    0.0,
+                ];
+                let n = v[0].hypot(v[1]);
+                let vmax = self.p.v_max_mps;
+                self.push = if n > vmax {
+                    [v[0] * vmax / n, v[1] * vmax / n, 0.0]
+                } else if n.is_finite() {
+                    v
+                } else {
+                    [0.0; 3]
+                };
+            } else {
+                self.push = [0.0; 3];
+            }
+            self.push_from = (s.t_ns, s.xr_hat_m);
+        }
+        self.push
     }
 
     /// The parameters in use.
@@ -261,6 +302,7 @@ impl AvoidanceState {
             }
         }
 
+        let push = sp.map(|s| self.push_of(s));
         let p = &self.p;
         // (7)(8) around x_d (the vehicle's position until the trajectory runs)
         let centre = sp.map(|s| s.x_d_m).or(veh.map(|v| v.x_m));
@@ -271,7 +313,20 @@ impl AvoidanceState {
                     faults |= fault::INPUT_IMPLAUSIBLE;
                     ([0.0; 3], 0, f64::INFINITY)
                 } else {
-                    (vo.v_ob, vo.n_inside, vo.d_min_m)
+                    // the braking limit (issue 18) on what the setpoint
+                    // will fly, push + v_ob, from where the vehicle is
+                    let v_ob = match (push, veh) {
+                        (Some(push), Some(v)) => crate::apply_brake_limit(
+                            &self.features,
+                            &self.memory,
+                            v.x_m,
+                            push,
+                            vo.v_ob,
+                            p,
+                        ),
+                        _ => vo.v_ob,
+                    };
+                    (v_ob, vo.n_inside, vo.d_min_m)
                 }
             }
             _ => ([0.0; 3], 0, f64::INFINITY),

@@ -159,7 +159,12 @@ fn small_geom(n: usize) -> ScanGeometry {
 /// Error codes (< 20 mm) and ranges outside [23 mm, 30 m] are rejected.
 #[test]
 fn error_codes_and_out_of_range_rejected() {
-    let p = AvoidParams::default();
+    // the filter alone: no range kept from it (`spike_keep_within_m` has
+    // its own test in `braking.rs`)
+    let p = AvoidParams {
+        spike_keep_within_m: 0.0,
+        ..AvoidParams::default()
+    };
     let geom = small_geom(40);
     let mut ranges = vec![2000u32; 40];
     for (i, r) in ranges.iter_mut().enumerate().take(20) {
@@ -191,7 +196,11 @@ fn error_codes_and_out_of_range_rejected() {
 /// returns are an object and are kept; a lone return in empty space is a spike.
 #[test]
 fn lone_spike_rejected_two_return_object_kept() {
-    let p = AvoidParams::default();
+    // the filter alone (see above)
+    let p = AvoidParams {
+        spike_keep_within_m: 0.0,
+        ..AvoidParams::default()
+    };
     let geom = small_geom(21);
     let (_, wxyz) = quat(0.0, 0.0, 0.0);
     let mut f = Box::new(Features::new());

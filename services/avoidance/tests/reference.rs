@@ -100,7 +100,9 @@ fn ref_project(
         let jump = p.spike_min_jump_m.max(p.spike_rel_jump * r);
         let r_prev = neighbour_range(ranges_mm, i.checked_sub(1), p);
         let r_next = neighbour_range(ranges_mm, Some(i + 1), p);
-        if r_prev - r > jump && r_next - r > jump {
+        // a return within reach (`spike_keep_within_m`) is never a spike
+        let within_reach = r < p.spike_keep_within_m;
+        if r_prev - r > jump && r_next - r > jump && !within_reach {
             st.n_spike += 1;
             continue;
         }
@@ -280,13 +282,15 @@ fn random_params(rng: &mut Rng) -> AvoidParams {
     p.ground_z_m = rng.uniform(-2.0, 1.0);
     p.spike_min_jump_m = rng.uniform(0.0, 1.0);
     p.spike_rel_jump = rng.uniform(0.0, 1.0);
+    p.spike_keep_within_m = rng.uniform(0.0, 5.0);
     p.range_min_m = rng.uniform(0.0, 1.0);
     p.range_max_m = rng.uniform(1.0, 100.0);
     p.d_star_m = rng.uniform(1.01, 5.0);
     let odd = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, -0.5, 0.0, -0.0];
     for _ in 0..rng.below(4) {
         let v = odd[rng.below(odd.len() as u64) as usize];
-        match rng.below(7) {
+        match rng.below(8) {
+            7 => p.spike_keep_within_m = v,
             0 => p.spike_min_jump_m = v,
             1 => p.spike_rel_jump = v,
             2 => p.ground_z_m = v,

@@ -106,6 +106,23 @@ pub struct TrajParams {
     /// 1 m/s², the vehicle eases out of the avoidance field instead
     /// (`sim/tests/safe_hover.rs`, entries at rest against the wall).
     pub avoid_release_mps2: f64,
+    /// Bound on the acceleration of the published reference `|ẍ_d|`
+    /// \[m/s²\] (departure from Eq. (6), issue 18). Default 5.0, range
+    /// (0, 50].
+    ///
+    /// Eq. (6) sums `ẍ̂_r` (≤ `a_max_mps2`) and `v̂_ob'`, which has no bound:
+    /// a pole entering d* or the hyperbola of (23) asks for 10 m/s² and
+    /// more. The controller (24) can give at most `g tan(tilt_max)` of
+    /// horizontal acceleration (6.87 m/s² in the 35° cone of
+    /// `controller.tilt_max_deg`) and needs part of it for its own
+    /// feedback (wind, tracking error): 5.0 m/s² is a 27° tilt, leaving 8°
+    /// of the cone to the controller. A reference beyond what the airframe
+    /// follows is no guarantee for the vehicle: with `ẍ_d` bounded, `x_d`
+    /// is where the vehicle can be, and avoidance, which measures its
+    /// distances from `x_d` and from the vehicle, sees the real approach
+    /// (its braking margin assumes at most this deceleration, see
+    /// `avoidance.brake_decel_mps2`).
+    pub a_ref_max_mps2: f64,
 }
 
 impl Default for TrajParams {
@@ -118,6 +135,7 @@ impl Default for TrajParams {
             yaw_rate_max_radps: 0.8,
             safe_hover_brake_mps2: 5.0,
             avoid_release_mps2: 1.0,
+            a_ref_max_mps2: 5.0,
         }
     }
 }
@@ -178,6 +196,13 @@ impl TrajParams {
             "release of the part of the braked reference velocity that avoidance cancels",
             avoid_release_mps2
         ),
+        cs::param_f!(
+            "a_ref_max_mps2",
+            "m/s^2",
+            cs::oc(0.0, 50.0),
+            "bound on the reference acceleration |a_d| (within the controller's tilt cone)",
+            a_ref_max_mps2
+        ),
     ];
 }
 
@@ -226,6 +251,7 @@ impl TrajParams {
             50.0,
             "m/s^2",
         )?;
+        check_open_closed("a_ref_max_mps2", self.a_ref_max_mps2, 0.0, 50.0, "m/s^2")?;
         Ok(())
     }
 }
@@ -272,9 +298,11 @@ impl Default for TrajInput {
 pub struct TrajOutput {
     /// Position setpoint `x_d = x̂_r + ∫v̂_ob` of Eq. (6) \[m\].
     pub x_d: [f64; 3],
-    /// Velocity setpoint `ẋ_d = ẋ̂_r + v̂_ob` of Eq. (6) \[m/s\].
+    /// Velocity setpoint `ẋ_d = ẋ̂_r + v̂_ob` of Eq. (6) \[m/s\], bounded:
+    /// `|ẋ_d| ≤ v_max_mps` and its rate `|ẍ_d| ≤ a_ref_max_mps2` (issue 18).
     pub v_d: [f64; 3],
-    /// Acceleration setpoint `ẍ_d = ẍ̂_r + v̂_ob'` of Eq. (6) \[m/s²\].
+    /// Acceleration setpoint `ẍ_d` \[m/s²\]: the realised rate of `ẋ_d`,
+    /// `|·| ≤ a_ref_max_mps2` (Eq. (6)'s `ẍ̂_r + v̂_ob'` has no bound).
     pub a_d: [f64; 3],
     /// Filtered obstacle velocity `v̂_ob` of Eq. (5) \[m/s\].
     pub v_ob_hat: [f64; 3],
@@ -307,8 +335,13 @@ pub struct TrajectoryGenerator {
     xr_hat_ddot: Vector3<f64>,
     v_ob_hat: Vector3<f64>,
     v_ob_hat_dot: Vector3<f64>,
-    /// `∫v̂_ob dt` of Eq. (6) \[m\].
+    /// `x_d − x̂_r` \[m\]: `∫v̂_ob dt` of Eq. (6), less what the bounds on
+    /// `ẋ_d` and `ẍ_d` took away (`∫(ẋ_d − ẋ̂_r) dt`).
     ob_int: Vector3<f64>,
+    /// The published `ẋ_d` \[m/s\], `|·| ≤ v_max_mps`.
+    v_d: Vector3<f64>,
+    /// The published `ẍ_d` \[m/s²\], `|·| ≤ a_ref_max_mps2`.
+    a_d: Vector3<f64>,
     yaw_d_rad: f64,
     yaw_rate_d_radps: f64,
     safe_hover: bool,
@@ -382,6 +415,8 @@ impl TrajectoryGenerator {
             v_ob_hat: Vector3::zeros(),
             v_ob_hat_dot: Vector3::zeros(),
             ob_int: Vector3::zeros(),
+            v_d: Vector3::zeros(),
+            a_d: Vector3::zeros(),
             yaw_d_rad: if yaw_ok { wrap_pi(yaw0_rad) } else { 0.0 },
             yaw_rate_d_radps: 0.0,
             safe_hover: false,
@@ -481,6 +516,7 @@ impl TrajectoryGenerator {
                     self.xr_hat = x_d;
                 }
                 self.xr_hat_dot = Vector3::zeros();
+                self.v_d = Vector3::zeros();
             }
             self.ob_int = Vector3::zeros();
         } else if !inp.safe_hover && self.safe_hover {
@@ -522,7 +558,19 @@ impl TrajectoryGenerator {
         let vob_old = self.v_ob_hat;
         self.v_ob_hat = vob_old + (v_ob_in - vob_old) * alpha;
         self.v_ob_hat_dot = (self.v_ob_hat - vob_old) / dt;
-        self.ob_int += self.v_ob_hat * dt;
+
+        // Eq. (6), bounded (issue 18): the reference the airframe flies.
+        // ẋ_d = ẋ̂_r + v̂_ob is saturated at v_max (repulsion may slow,
+        // stop or deflect the push, never speed it past v_max: a pillar
+        // behind the vehicle adds its repulsion to the push), and ẍ_d at
+        // a_ref_max (the tilt cone). x_d integrates what is flown; the
+        // difference to x̂_r is the avoidance offset as flown.
+        let v_d_old = self.v_d;
+        let target = sat3(v_new + self.v_ob_hat, p.v_max_mps);
+        let v_d_new = v_d_old + sat3(target - v_d_old, p.a_ref_max_mps2 * dt);
+        self.v_d = v_d_new;
+        self.a_d = (v_d_new - v_d_old) / dt;
+        self.ob_int += (v_d_new - v_new) * dt;
 
         // Yaw reference, rate-limited.
         let target = inp.yaw_target_rad;
@@ -562,6 +610,8 @@ impl TrajectoryGenerator {
             self.v_ob_hat = v3(last.v_ob_hat);
             self.v_ob_hat_dot = Vector3::zeros();
             self.xr_hat_dot = sat3(v3(last.v_d) - v3(last.v_ob_hat), self.p.v_max_mps);
+            self.v_d = sat3(v3(last.v_d), self.p.v_max_mps);
+            self.a_d = sat3(v3(last.a_d), self.p.a_ref_max_mps2);
             // All of ẍ_d is attributed to ẍ̂_r so that output() reproduces it;
             // the next step recomputes both parts.
             self.xr_hat_ddot = v3(last.a_d);
@@ -580,6 +630,8 @@ impl TrajectoryGenerator {
             self.xr_hat_ddot = Vector3::zeros();
             self.v_ob_hat = Vector3::zeros();
             self.v_ob_hat_dot = Vector3::zeros();
+            self.v_d = Vector3::zeros();
+            self.a_d = Vector3::zeros();
             if last.yaw_d_rad.is_finite() {
                 self.yaw_d_rad = wrap_pi(last.yaw_d_rad);
             }
@@ -594,8 +646,8 @@ impl TrajectoryGenerator {
     pub fn output(&self) -> TrajOutput {
         TrajOutput {
             x_d: a3(&(self.xr_hat + self.ob_int)),
-            v_d: a3(&(self.xr_hat_dot + self.v_ob_hat)),
-            a_d: a3(&(self.xr_hat_ddot + self.v_ob_hat_dot)),
+            v_d: a3(&self.v_d),
+            a_d: a3(&self.a_d),
             v_ob_hat: a3(&self.v_ob_hat),
             xr_hat: a3(&self.xr_hat),
             yaw_d_rad: self.yaw_d_rad,

@@ -84,7 +84,9 @@ fn obstacle_filter_has_unit_dc_gain() {
     let mut g = TrajectoryGenerator::new(TrajParams::default(), [0.0, 0.0, -1.0], 0.0);
     let inp = TrajInput {
         x_r: [0.0, 0.0, -1.0],
-        v_ob: [-1.2, 0.4, 0.0],
+        // small enough that k_ob |v_ob| stays below a_ref_max_mps2: the
+        // bound on ẍ_d does not act (tests/bounded.rs tests it)
+        v_ob: [-0.2, 0.1, 0.0],
         ..Default::default()
     };
     let mut o = g.output();
@@ -92,16 +94,16 @@ fn obstacle_filter_has_unit_dc_gain() {
     for _ in 0..200 {
         o = g.step(&inp, DT);
     }
-    assert!((o.v_ob_hat[0] + 1.2).abs() < 1e-6, "{:?}", o.v_ob_hat);
-    assert!((o.v_ob_hat[1] - 0.4).abs() < 1e-6, "{:?}", o.v_ob_hat);
+    assert!((o.v_ob_hat[0] + 0.2).abs() < 1e-6, "{:?}", o.v_ob_hat);
+    assert!((o.v_ob_hat[1] - 0.1).abs() < 1e-6, "{:?}", o.v_ob_hat);
     // ẋ_d = ẋ̂_r + v̂_ob and x_d = x̂_r + ∫v̂_ob (Eq. (6)).
     for k in 0..3 {
         assert!((o.v_d[k] - (o.xr_hat_dot[k] + o.v_ob_hat[k])).abs() < 1e-12);
     }
-    // x̂_r stayed at x_r, so x_d moved by ∫v̂_ob ≈ 1.2 m·(1 s − 1/k_ob).
+    // x̂_r stayed at x_r, so x_d moved by ∫v̂_ob ≈ 0.2 m·(1 s − 1/k_ob).
     let moved = o.x_d[0] - o.xr_hat[0];
     assert!(
-        (moved - (-1.2 * (1.0 - 1.0 / 20.0))).abs() < 0.01,
+        (moved - (-0.2 * (1.0 - 1.0 / 20.0))).abs() < 0.002,
         "moved {moved}"
     );
 }
@@ -282,9 +284,10 @@ fn safe_hover_entered_against_a_wall_releases_the_operators_push_gently() {
 /// The same equilibrium, but avoidance stops pushing at the entry (the
 /// laser lost: the shell feeds v_ob = 0). Then nothing of ẋ̂_r may be kept
 /// against the decaying v̂_ob, or the setpoint would run toward the wall
-/// once v̂_ob is gone: all of ẋ̂_r brakes at safe_hover_brake, exactly like
-/// the 1-D model below (x_d moves toward the wall only while the braked
-/// push outlasts the decaying v̂_ob, by a few mm).
+/// once v̂_ob is gone: all of ẋ̂_r brakes at safe_hover_brake, as in the
+/// 1-D model below (x_d moves toward the wall only while the braked push
+/// outlasts the decaying v̂_ob, by a few mm, and less than the model: the
+/// bounded reference lags it).
 #[test]
 fn safe_hover_entered_against_a_wall_when_avoidance_stops_brakes_the_whole_push() {
     let p = TrajParams::default();
@@ -316,7 +319,10 @@ fn safe_hover_entered_against_a_wall_when_avoidance_stops_brakes_the_whole_push(
         v = (v - p.safe_hover_brake_mps2 * DT).max(0.0);
         vob += (0.0 - vob) * alpha;
         x += (v + vob) * DT;
-        assert!((o.x_d[0] - x).abs() < 1e-9, "x_d {} vs model {x}", o.x_d[0]);
+        // the bounded reference (|ẍ_d| ≤ a_ref_max) lags the model's
+        // ẋ̂_r + v̂_ob, which rises toward the wall at up to k_ob·v_max
+        assert!(o.x_d[0] <= x + 1e-9, "x_d {} vs model {x}", o.x_d[0]);
+        assert!((o.a_d[0]).abs() <= p.a_ref_max_mps2 + 1e-9);
         toward_model = toward_model.max(x - x_entry[0]);
         toward = toward.max(o.x_d[0] - x_entry[0]);
     }
@@ -596,6 +602,7 @@ fn arb_params() -> impl Strategy<Value = TrajParams> {
             yaw_rate_max_radps: 0.8,
             safe_hover_brake_mps2: brake,
             avoid_release_mps2: release,
+            a_ref_max_mps2: 50.0,
         })
 }
 
