@@ -133,6 +133,12 @@ pub struct AvoidParams {
     /// `brake_decel_mps2` with `brake_latency_s` (1.0 + 0.57 + 0.4) plus a
     /// scan's travel, range [0, 100].
     pub spike_keep_within_m: f64,
+    /// A remembered feature in the blind sector closer than this to the
+    /// vehicle \[m\] is kept past `blind_memory_s`, until the scanner
+    /// sees its place again (issue 18: a feature that moved into the blind
+    /// sector is remembered as long as the vehicle could reach it).
+    /// Default 2.0 = d* plus the path tube's radius, range [0, 30].
+    pub blind_keep_within_m: f64,
 }
 
 impl Default for AvoidParams {
@@ -160,6 +166,7 @@ impl Default for AvoidParams {
             brake_latency_s: 0.2,
             brake_buffer_m: 0.05,
             spike_keep_within_m: 2.5,
+            blind_keep_within_m: 2.0,
         }
     }
 }
@@ -324,6 +331,13 @@ impl AvoidParams {
             cs::cc(0.0, 100.0),
             "the spike filter never drops a return closer than this",
             spike_keep_within_m
+        ),
+        cs::param_f!(
+            "blind_keep_within_m",
+            "m",
+            cs::cc(0.0, 30.0),
+            "blind-sector features this close are kept past blind_memory_s",
+            blind_keep_within_m
         ),
     ];
 }
@@ -493,6 +507,14 @@ impl AvoidParams {
             self.brake_buffer_m,
             0.0,
             2.0,
+            false,
+            false,
+        )?;
+        check(
+            "blind_keep_within_m [m]",
+            self.blind_keep_within_m,
+            0.0,
+            30.0,
             false,
             false,
         )?;
@@ -1166,7 +1188,12 @@ fn slow_distance(xy: [f64; 2], dx: f64, dy: f64) -> Option<f64> {
 /// sector for `blind_memory_s`, within `blind_memory_range_m` of the
 /// vehicle. A feature the scanner can see again is dropped from the memory
 /// (the fresh scan speaks for it); a person walking in the blind sector
-/// leaves a trail at most `blind_memory_s` long. Fixed capacity, no
+/// leaves a trail at most `blind_memory_s` long, except within
+/// `blind_keep_within_m` of the vehicle: what it could reach is kept until
+/// the scanner sees its place again (issue 18; a departure from §4.3,
+/// which has no memory: a vehicle waiting beside a wall while it turns for
+/// the yaw-first rule forgot the wall behind it after 1 s, and the walls it
+/// could see pushed it into that one). Fixed capacity, no
 /// allocation.
 #[derive(Debug, Clone)]
 pub struct BlindMemory {
@@ -1224,20 +1251,26 @@ impl BlindMemory {
         }
         let lo = geom.angle_min_rad;
         let hi = geom.angle_min_rad + geom.angle_increment_rad * (geom.n.saturating_sub(1)) as f64;
-        let blind = |xy: [f64; 2]| -> bool {
+        // the range of a feature in the blind sector, None elsewhere
+        let blind = |xy: [f64; 2]| -> Option<f64> {
             let (dx, dy) = (xy[0] - position_m[0], xy[1] - position_m[1]);
             let r = dx.hypot(dy);
             if r.is_nan() || r > p.blind_memory_range_m {
-                return false;
+                return None;
             }
             // Bearing in the scanner frame (ccw positive; NED bearing is cw).
             let theta = -haptop_core::wrap_pi(dy.atan2(dx) - yaw_rad);
-            !(lo..=hi).contains(&theta)
+            (!(lo..=hi).contains(&theta)).then_some(r)
         };
         let mut k = 0;
         for i in 0..self.n.min(MAX_BEAMS) {
             let xy = self.xy_m[i];
-            if now_s - self.seen_s[i] <= p.blind_memory_s && blind(xy) {
+            // recent, or within reach (issue 18): a wall the vehicle
+            // waits beside while it turns is not forgotten after 1 s
+            let keep = blind(xy).is_some_and(|r| {
+                now_s - self.seen_s[i] <= p.blind_memory_s || r <= p.blind_keep_within_m
+            });
+            if keep {
                 self.xy_m[k] = xy;
                 self.seen_s[k] = self.seen_s[i];
                 k += 1;
@@ -1248,7 +1281,7 @@ impl BlindMemory {
                 if k >= MAX_BEAMS {
                     break;
                 }
-                if blind(xy) {
+                if blind(xy).is_some() {
                     self.xy_m[k] = xy;
                     self.seen_s[k] = prev_s;
                     k += 1;

@@ -112,10 +112,57 @@ fn memory_forgets_old_features_and_what_the_scanner_sees_again() {
         &p,
     );
     assert_eq!(m2.n, 0);
-    // Older than blind_memory_s: dropped.
-    mem.update(&empty, 1.2, 1.2, [0.0, 0.0, -1.0], 0.0, &geom, &p);
+    // Older than blind_memory_s and out of reach (2.5 m away, beyond
+    // blind_keep_within_m): dropped.
+    let mut m3 = mem.clone();
+    m3.update(&empty, 1.2, 1.2, [0.0, 0.0, -1.0], 0.0, &geom, &p);
+    assert_eq!(m3.n, 1, "within reach: kept");
+    mem.update(&empty, 1.2, 1.2, [1.5, 0.0, -1.0], 0.0, &geom, &p);
     assert_eq!(mem.n, 0);
     // NaN pose clears rather than keeping stale geometry.
     mem.update(&prev, 1.2, 1.225, [f64::NAN, 0.0, -1.0], 0.0, &geom, &p);
+    assert_eq!(mem.n, 0);
+}
+
+/// Issue 18: a feature that moved into the blind sector is remembered as
+/// long as the vehicle could reach it. A vehicle at rest (turning in
+/// place for the yaw-first rule) keeps a wall 0.7 m behind it for as long
+/// as it waits; a feature farther than `blind_keep_within_m` is forgotten
+/// after `blind_memory_s`; one the scanner sees again is dropped.
+#[test]
+fn a_reachable_feature_in_the_blind_sector_is_not_forgotten() {
+    let p = AvoidParams::default();
+    let geom = ScanGeometry::default();
+    let mut prev = Features::new();
+    // behind the vehicle (heading north at the origin): 0.7 m and 2.5 m
+    prev.xy_m[0] = [-0.7, 0.0];
+    prev.xy_m[1] = [-2.5, 0.0];
+    prev.n = 2;
+    prev.n_valid = 2;
+    let empty = Features::new();
+    let mut mem = BlindMemory::default();
+    mem.update(&prev, 0.0, 0.025, [0.0, 0.0, -1.0], 0.0, &geom, &p);
+    assert_eq!(mem.n, 2);
+    let mut t = 0.025;
+    while t < 10.0 {
+        t += 0.025;
+        mem.update(&empty, t - 0.025, t, [0.0, 0.0, -1.0], 0.0, &geom, &p);
+    }
+    assert!(t > 5.0 * p.blind_memory_s);
+    assert_eq!(mem.n, 1, "only the reachable one is kept");
+    assert_eq!(mem.xy_m[0], [-0.7, 0.0]);
+    // it still pushes the setpoint away
+    let vo = v_ob_with_memory(&empty, &mem, [0.0, 0.0, -1.0], &p);
+    assert!(vo.v_ob[0] > 0.0, "{vo:?}");
+    // turned around, the scanner sees its place: dropped
+    mem.update(
+        &empty,
+        t,
+        t + 0.025,
+        [0.0, 0.0, -1.0],
+        std::f64::consts::PI,
+        &geom,
+        &p,
+    );
     assert_eq!(mem.n, 0);
 }
