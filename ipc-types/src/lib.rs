@@ -245,8 +245,10 @@ pub struct ObstacleVelocity {
 /// Consumers: `controller`, `avoidance` (x_d), `haptic` (F_err, eq. 10).
 ///
 /// v2: `scan_t_ns` (provenance for the scan → attitude-target latency).
+/// v3: `xr_hat_dot_mps` (the operator's push, which avoidance's braking
+/// limit needs: once ẋ_d is bounded, `v_d − v̂_ob` is not it).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("haptop::TrajectorySetpoint.v2")]
+#[type_name("haptop::TrajectorySetpoint.v3")]
 #[repr(C)]
 pub struct TrajectorySetpoint {
     pub t_ns: u64,
@@ -265,6 +267,9 @@ pub struct TrajectorySetpoint {
     pub v_ob_hat_mps: [f64; 3],
     /// x̂_r (4) \[m\] — kept for restore.
     pub xr_hat_m: [f64; 3],
+    /// ẋ̂_r (4) \[m/s\]: the operator's filtered push — kept for restore,
+    /// and avoidance's braking limit brakes what the setpoint will fly.
+    pub xr_hat_dot_mps: [f64; 3],
     /// Yaw reference \[rad\].
     pub yaw_d_rad: f64,
     /// Yaw-rate reference \[rad/s\].
@@ -564,7 +569,7 @@ mod tests {
         assert_eq!(core::mem::size_of::<LaserScan>(), 48 + 4 * MAX_BEAMS + 4);
         assert_eq!(core::mem::size_of::<VehicleState>(), 128);
         assert_eq!(core::mem::size_of::<ObstacleVelocity>(), 72);
-        assert_eq!(core::mem::size_of::<TrajectorySetpoint>(), 168);
+        assert_eq!(core::mem::size_of::<TrajectorySetpoint>(), 192);
         assert_eq!(core::mem::size_of::<AttitudeCommand>(), 136);
     }
 
@@ -579,7 +584,7 @@ mod tests {
         assert_eq!(offset_of!(AttitudeCommand, scan_t_ns), 16);
         assert_eq!(offset_of!(AttitudeCommand, written_ns), 24);
         assert_eq!(offset_of!(ObstacleVelocity, _pad) + 2, 72);
-        assert_eq!(offset_of!(TrajectorySetpoint, _pad) + 6, 168);
+        assert_eq!(offset_of!(TrajectorySetpoint, _pad) + 6, 192);
         assert_eq!(offset_of!(AttitudeCommand, _pad) + 7, 136);
         let z = AttitudeCommand::zeroed();
         assert_eq!((z.scan_t_ns, z.written_ns), (0, 0));
@@ -591,13 +596,13 @@ mod tests {
     fn changed_types_carry_a_new_version() {
         let v = unsafe {
             [
-                ObstacleVelocity::type_name(),
-                TrajectorySetpoint::type_name(),
-                AttitudeCommand::type_name(),
+                (ObstacleVelocity::type_name(), ".v2"),
+                (TrajectorySetpoint::type_name(), ".v3"),
+                (AttitudeCommand::type_name(), ".v2"),
             ]
         };
-        for n in v {
-            assert!(n.ends_with(".v2"), "{n}");
+        for (n, version) in v {
+            assert!(n.ends_with(version), "{n}");
         }
     }
 }

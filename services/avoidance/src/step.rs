@@ -69,11 +69,6 @@ pub struct AvoidanceState {
     /// (seq, t_ns) of the last scan projected.
     last_scan: (u64, u64),
     scan_ok: bool,
-    /// The operator's part of the setpoint velocity, `ẋ̂_r` of Eq. (4)
-    /// \[m/s\], from the rate of the published `x̂_r`, and the setpoint
-    /// `(t_ns, x̂_r)` it was taken from (see [`Self::push_of`]).
-    push: [f64; 3],
-    push_from: (u64, [f64; 3]),
 }
 
 impl AvoidanceState {
@@ -89,43 +84,26 @@ impl AvoidanceState {
             have_features: false,
             last_scan: (0, 0),
             scan_ok: false,
-            push: [0.0; 3],
-            push_from: (0, [0.0; 3]),
         }
     }
 
-    /// `ẋ̂_r` of Eq. (4) \[m/s\] behind the setpoint `s`: the rate of its
-    /// `x̂_r` since the last setpoint seen (the generator integrates
-    /// `x̂_r += ẋ̂_r dt`, so over one of its steps this is `ẋ̂_r` exactly),
-    /// saturated at v_max (a safe-hover entry re-bases `x̂_r`). Not
-    /// `v_d − v̂_ob`: the published `ẋ_d` is bounded (|ẋ_d| ≤ v_max), so
-    /// that difference is not the operator's push once repulsion is
-    /// large. The same setpoint again keeps the last value.
-    fn push_of(&mut self, s: &TrajectorySetpoint) -> [f64; 3] {
-        let (t0, x0) = self.push_from;
-        if s.t_ns != t0 {
-            if t0 != 0 && s.t_ns > t0 && s.t_ns - t0 <= 100_000_000 {
-                let dt = (s.t_ns - t0) as f64 * 1e-9;
-                let v = [
-                    (s.xr_hat_m[0] - x0[0]) / dt,
-                    (s.xr_hat_m[1] - x0[1]) / dt,
-                    0.0,
-                ];
-                let n = v[0].hypot(v[1]);
-                let vmax = self.p.v_max_mps;
-                self.push = if n > vmax {
-                    [v[0] * vmax / n, v[1] * vmax / n, 0.0]
-                } else if n.is_finite() {
-                    v
-                } else {
-                    [0.0; 3]
-                };
-            } else {
-                self.push = [0.0; 3];
-            }
-            self.push_from = (s.t_ns, s.xr_hat_m);
+    /// `ẋ̂_r` of Eq. (4) \[m/s\] behind the setpoint `s` (what the
+    /// generator publishes, `xr_hat_dot_mps`), saturated at v_max: the
+    /// operator's push. Not `v_d − v̂_ob`: the published `ẋ_d` is bounded
+    /// (|ẋ_d| ≤ v_max), so that difference is not the push once repulsion
+    /// is large. A pure function of the sample, so a replay of the
+    /// recorded inputs gives the same output.
+    fn push_of(&self, s: &TrajectorySetpoint) -> [f64; 3] {
+        let v = [s.xr_hat_dot_mps[0], s.xr_hat_dot_mps[1], 0.0];
+        let n = v[0].hypot(v[1]);
+        let vmax = self.p.v_max_mps;
+        if !n.is_finite() {
+            [0.0; 3]
+        } else if n > vmax {
+            [v[0] * vmax / n, v[1] * vmax / n, 0.0]
+        } else {
+            v
         }
-        self.push
     }
 
     /// The parameters in use.

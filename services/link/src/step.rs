@@ -789,6 +789,7 @@ mod tests {
             a_d_mps2: [0.0; 3],
             v_ob_hat_mps: [0.0; 3],
             xr_hat_m: [1.0, 2.0, -1.0],
+            xr_hat_dot_mps: [0.0; 3],
             yaw_d_rad: 0.0,
             yaw_rate_d_radps: 0.0,
             mode: 0,

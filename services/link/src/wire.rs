@@ -22,9 +22,10 @@
 //!   [`Heartbeat`].
 //! - [`Kind::VehicleState`] (down, [`VEHICLE_STATE_BODY`] = 121 B): `t_ns`,
 //!   `seq`, `x_m`, `v_mps`, `q_wxyz`, `omega_radps` (13 × f64), `failsafe`.
-//! - [`Kind::Trajectory`] (down, [`TRAJECTORY_BODY`] = 162 B): `t_ns`, `seq`,
+//! - [`Kind::Trajectory`] (down, [`TRAJECTORY_BODY`] = 186 B): `t_ns`, `seq`,
 //!   `scan_t_ns`, `x_d_m`, `v_d_mps`, `a_d_mps2`, `v_ob_hat_mps`, `xr_hat_m`,
-//!   `yaw_d_rad`, `yaw_rate_d_radps` (17 × f64), `mode`, `input_fault`.
+//!   `xr_hat_dot_mps`, `yaw_d_rad`, `yaw_rate_d_radps` (20 × f64), `mode`,
+//!   `input_fault`.
 //! - [`Kind::Supervisor`] (down, [`SUPERVISOR_BODY`] = 34 B): `t_ns`, `seq`,
 //!   `mode`, `alarm`, `faults` (u32), `safe_hover_events` (u32),
 //!   `mode_since_ns`.
@@ -50,7 +51,7 @@ pub const HEARTBEAT_BODY: usize = 3 * 8;
 /// Vehicle-state body size \[bytes\].
 pub const VEHICLE_STATE_BODY: usize = 8 + 8 + 13 * 8 + 1;
 /// Trajectory-setpoint body size \[bytes\].
-pub const TRAJECTORY_BODY: usize = 8 + 8 + 8 + 17 * 8 + 2;
+pub const TRAJECTORY_BODY: usize = 8 + 8 + 8 + 20 * 8 + 2;
 /// Supervisor-state body size \[bytes\].
 pub const SUPERVISOR_BODY: usize = 8 + 8 + 1 + 1 + 4 + 4 + 8;
 /// Fixed part of the map body \[bytes\].
@@ -431,6 +432,7 @@ pub fn encode_trajectory(h: &Header, s: &TrajectorySetpoint, buf: &mut WireBuf) 
     w.f64s(&s.a_d_mps2);
     w.f64s(&s.v_ob_hat_mps);
     w.f64s(&s.xr_hat_m);
+    w.f64s(&s.xr_hat_dot_mps);
     w.f64(s.yaw_d_rad);
     w.f64(s.yaw_rate_d_radps);
     w.u8(s.mode);
@@ -697,6 +699,7 @@ pub fn decode_trajectory(body: &[u8]) -> Result<TrajectorySetpoint, WireError> {
         a_d_mps2: r.f64s("a_d_mps2")?,
         v_ob_hat_mps: r.f64s("v_ob_hat_mps")?,
         xr_hat_m: r.f64s("xr_hat_m")?,
+        xr_hat_dot_mps: r.f64s("xr_hat_dot_mps")?,
         yaw_d_rad: r.f64("yaw_d_rad")?,
         yaw_rate_d_radps: r.f64("yaw_rate_d_radps")?,
         mode: r.u8(),
@@ -842,6 +845,7 @@ mod tests {
             a_d_mps2: [7.0, 8.0, 9.0],
             v_ob_hat_mps: [0.1, 0.2, 0.3],
             xr_hat_m: [1.5, 2.5, 3.5],
+            xr_hat_dot_mps: [0.0; 3],
             yaw_d_rad: 0.7,
             yaw_rate_d_radps: -0.1,
             mode: 1,

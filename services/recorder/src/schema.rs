@@ -415,6 +415,7 @@ record_types! {
         a_d_mps2: "xdd_d [m/s^2]",
         v_ob_hat_mps: "filtered obstacle velocity (5) [m/s]",
         xr_hat_m: "filtered reference (4) [m]",
+        xr_hat_dot_mps: "its rate (4), the operator's filtered push [m/s]",
         yaw_d_rad: "yaw reference [rad]",
         yaw_rate_d_radps: "yaw-rate reference [rad/s]",
         mode: "flight mode: 0 startup, 1 normal, 2 safe hover",

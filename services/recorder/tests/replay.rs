@@ -130,7 +130,17 @@ fn record_sequence(d: &Domain, out: &Path) -> (u64, u64) {
         }
         let (v_ob, n_inside, d_min) = if laser_ok {
             let vo = avoidance::v_ob(&features, x_d, &p);
-            (vo.v_ob, vo.n_inside, vo.d_min_m)
+            // the braking limit after (8) (issue 18), from the vehicle's
+            // position, on a push of zero (these setpoints' ẋ̂_r)
+            let v_ob = avoidance::apply_brake_limit(
+                &features,
+                &avoidance::BlindMemory::EMPTY,
+                X0,
+                [0.0; 3],
+                vo.v_ob,
+                &p,
+            );
+            (v_ob, vo.n_inside, vo.d_min_m)
         } else {
             ([0.0; 3], 0, f64::INFINITY)
         };

@@ -117,6 +117,7 @@ pub fn traj_output_of(s: &TrajectorySetpoint) -> TrajOutput {
         a_d: s.a_d_mps2,
         v_ob_hat: s.v_ob_hat_mps,
         xr_hat: s.xr_hat_m,
+        xr_hat_dot: s.xr_hat_dot_mps,
         yaw_d_rad: s.yaw_d_rad,
         yaw_rate_d_radps: s.yaw_rate_d_radps,
         input_fault: s.input_fault != 0,
@@ -332,6 +333,7 @@ impl TrajState {
             a_d_mps2: o.a_d,
             v_ob_hat_mps: o.v_ob_hat,
             xr_hat_m: o.xr_hat,
+            xr_hat_dot_mps: o.xr_hat_dot,
             yaw_d_rad: o.yaw_d_rad,
             yaw_rate_d_radps: o.yaw_rate_d_radps,
             mode: if o.safe_hover {
