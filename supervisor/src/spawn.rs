@@ -1211,18 +1211,7 @@ fn judge_faults(
             })
         })
         .collect();
-    let events: Vec<fault_checks::Ev> = records
-        .iter()
-        .map(|r| fault_checks::Ev {
-            t_ns: r.t_ns,
-            service: &r.service,
-            kind: &r.kind,
-            mode: &r.mode,
-            last_valid_joy_ns: r.last_valid_joy_ns,
-            first_output_ns: r.first_output_ns,
-            gap_ns: if r.kind == "stall" { r.duration_ns } else { 0 },
-        })
-        .collect();
+    let events: Vec<fault_checks::Ev> = records.iter().map(fault_checks::Ev::from).collect();
     let st0 = plan
         .t0_ns()
         .or_else(|| inject::read_t0(&out.join(inject::CLOCK_FILE)))

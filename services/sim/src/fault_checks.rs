@@ -10,9 +10,8 @@
 //! clock in nanoseconds: CLOCK_MONOTONIC in the multi-process flight, the
 //! simulated clock in process; `t0_ns` is scenario time 0 on it.
 //!
-//! The file uses nothing of the crate it is compiled in (only `std`,
-//! `serde` and `ipc_types`), so that the world process, the supervisor and
-//! the in-process flight share it.
+//! The world process, the supervisor and the in-process flight share it
+//! (`sim::fault_checks`); the events come as `failsafe::record` records.
 //!
 //! # What is judged, per kind
 //!
@@ -87,6 +86,21 @@ pub struct Ev<'a> {
     pub first_output_ns: u64,
     /// Stall: the gap.
     pub gap_ns: u64,
+}
+
+impl<'a> From<&'a failsafe::record::EventRecord> for Ev<'a> {
+    /// The judge's view of an `events.json` record.
+    fn from(r: &'a failsafe::record::EventRecord) -> Self {
+        Ev {
+            t_ns: r.t_ns,
+            service: &r.service,
+            kind: &r.kind,
+            mode: &r.mode,
+            last_valid_joy_ns: r.last_valid_joy_ns,
+            first_output_ns: r.first_output_ns,
+            gap_ns: if r.kind == "stall" { r.duration_ns } else { 0 },
+        }
+    }
 }
 
 /// One injected fault as the flight carried it out.

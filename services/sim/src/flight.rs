@@ -259,18 +259,7 @@ impl Flight {
     ) {
         use crate::fault_checks as fc;
         let records = self.event_records();
-        let events: Vec<fc::Ev> = records
-            .iter()
-            .map(|r| fc::Ev {
-                t_ns: r.t_ns,
-                service: &r.service,
-                kind: &r.kind,
-                mode: &r.mode,
-                last_valid_joy_ns: r.last_valid_joy_ns,
-                first_output_ns: r.first_output_ns,
-                gap_ns: if r.kind == "stall" { r.duration_ns } else { 0 },
-            })
-            .collect();
+        let events: Vec<fc::Ev> = records.iter().map(fc::Ev::from).collect();
         let rows = &self.rec.rows;
         let flight_s = rows.last().map_or(0.0, |r| r.t_s);
         let figures: Vec<Option<fc::Figures>> = self
