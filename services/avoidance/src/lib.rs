@@ -22,7 +22,6 @@
 
 use haptop_config_schema as cs;
 
-pub mod cycle;
 pub mod step;
 pub use step::{AvoidanceInputs, AvoidanceOutputs, AvoidanceState};
 

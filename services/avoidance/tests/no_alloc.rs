@@ -60,11 +60,9 @@ fn scan_pipeline_does_not_allocate() {
 
 /// The service's step (`AvoidanceState::step`), 10 000 cycles of 10 ms: a
 /// scan every 40 ms, corrupt scans, an implausible pose, inputs ageing out,
-/// the operator asking behind the vehicle; and the former interface
-/// (`cycle::AvoidanceState::step`, what `haptop replay` calls) on the same.
+/// the operator asking behind the vehicle.
 #[test]
 fn the_step_allocates_nothing() {
-    use avoidance::cycle::{self, CycleInputs};
     use avoidance::{AvoidanceInputs, AvoidanceState};
     use ipc_types::{Aged, JoystickSetpoint, LaserScan, TrajectorySetpoint, VehicleState};
 
@@ -95,8 +93,6 @@ fn the_step_allocates_nothing() {
         ..JoystickSetpoint::zeroed()
     };
     let mut st = AvoidanceState::new(AvoidParams::default());
-    let mut old = cycle::AvoidanceState::new();
-    let p = AvoidParams::default();
     let t0 = 1_000_000_000_000u64;
     let mut maps = 0u32;
     let mut faulty = 0u32;
@@ -104,7 +100,6 @@ fn the_step_allocates_nothing() {
     let mut sink = 0.0;
     let mut run = |k: u64,
                    st: &mut AvoidanceState,
-                   old: &mut cycle::AvoidanceState,
                    scan: &mut LaserScan,
                    veh: &mut VehicleState,
                    sp: &mut TrajectorySetpoint,
@@ -144,24 +139,14 @@ fn the_step_allocates_nothing() {
         faulty += u32::from(out.faults != 0);
         ok += u32::from(out.vel.laser_ok);
         sink += out.vel.v_ob_mps[0];
-        let o = old.step(
-            &CycleInputs {
-                scan: Some(&*scan),
-                vehicle: Some(&*veh),
-                setpoint: Some(&*sp),
-                joystick: Some(&*joy),
-            },
-            &p,
-        );
-        sink += o.vel.v_ob_mps[0];
     };
     // warm-up
     for k in 0..10 {
-        run(k, &mut st, &mut old, &mut scan, &mut veh, &mut sp, &mut joy);
+        run(k, &mut st, &mut scan, &mut veh, &mut sp, &mut joy);
     }
     let n = count_allocs(|| {
         for k in 10..10_010 {
-            run(k, &mut st, &mut old, &mut scan, &mut veh, &mut sp, &mut joy);
+            run(k, &mut st, &mut scan, &mut veh, &mut sp, &mut joy);
         }
     });
     assert!(sink.is_finite());

@@ -3,7 +3,6 @@
 //! process shell and the in-process flight hand them. Each test fails if
 //! the failure table's rule it names breaks.
 
-use avoidance::cycle::{self, CycleInputs};
 use avoidance::{AvoidParams, AvoidanceInputs, AvoidanceState, MAX_BEAMS};
 use ipc_types::input::FUTURE_TOLERANCE_NS;
 use ipc_types::max_age::avoidance as max_age;
@@ -437,61 +436,4 @@ fn a_new_scan_ages_the_previous_features_into_the_blind_memory() {
     // v_ob still sees the wall, from the memory
     assert!(o.v_ob_mps[0] < -0.1, "{:?}", o.v_ob_mps);
     assert!((o.d_min_m - WALL_M).abs() < 0.01, "{}", o.d_min_m);
-}
-
-#[test]
-fn the_former_interface_runs_the_same_step() {
-    // what `haptop replay` calls: already-fresh inputs, params per call
-    let p = AvoidParams::default();
-    let mut new = state();
-    let mut old = cycle::AvoidanceState::new();
-    let mut h = Held::none();
-    for k in 0..200u64 {
-        let t = T0 + k * P_NS;
-        match k % 8 {
-            0 | 4 => {
-                h.all_fresh(t);
-                h.veh = Some(vehicle(t, [0.01 * k as f64, 0.0, -1.0], 0.003 * k as f64));
-                h.joy = Some(joystick(t, [-1.0, 0.2 * (k % 3) as f64, -1.0]));
-                h.scan = Some(wall_scan(t));
-            }
-            3 => {
-                let mut s = wall_scan(t);
-                s.n_ranges = 0;
-                h.scan = Some(s);
-            }
-            6 => h.veh = Some(vehicle(t, [f64::NAN, 0.0, -1.0], 0.0)),
-            _ => {} // everything ages
-        }
-        let a = new.step(&h.inputs(t), t);
-        let (a_vel, a_map, a_faults) = (a.vel, a.map.is_some(), a.faults);
-        // the caller's freshness: the same limits, judged by it
-        let fresh = |t_ns: u64, max: u64| {
-            t_ns != 0 && t_ns <= t + FUTURE_TOLERANCE_NS && t.saturating_sub(t_ns) <= max
-        };
-        let inp = CycleInputs {
-            scan: h
-                .scan
-                .as_deref()
-                .filter(|s| fresh(s.t_ns, cycle::LASER_MAX_AGE_NS)),
-            vehicle: h
-                .veh
-                .as_ref()
-                .filter(|v| fresh(v.t_ns, cycle::VEHICLE_MAX_AGE_NS)),
-            setpoint: h
-                .sp
-                .as_ref()
-                .filter(|s| fresh(s.t_ns, cycle::TRAJECTORY_MAX_AGE_NS)),
-            joystick: h
-                .joy
-                .as_ref()
-                .filter(|j| fresh(j.t_ns, cycle::JOYSTICK_MAX_AGE_NS)),
-        };
-        let b = old.step(&inp, &p);
-        assert_eq!(a_faults, b.faults, "cycle {k}");
-        assert_eq!(a_map, b.projected, "cycle {k}");
-        assert_eq!(format!("{a_vel:?}"), format!("{:?}", b.vel), "cycle {k}");
-    }
-    assert!(old.has_features());
-    assert_eq!(old.last_scan_t_ns(), new.last_scan_t_ns());
 }

@@ -334,7 +334,6 @@ pub struct TrajectoryGenerator {
     xr_hat_dot: Vector3<f64>,
     xr_hat_ddot: Vector3<f64>,
     v_ob_hat: Vector3<f64>,
-    v_ob_hat_dot: Vector3<f64>,
     /// `x_d − x̂_r` \[m\]: `∫v̂_ob dt` of Eq. (6), less what the bounds on
     /// `ẋ_d` and `ẍ_d` took away (`∫(ẋ_d − ẋ̂_r) dt`).
     ob_int: Vector3<f64>,
@@ -413,7 +412,6 @@ impl TrajectoryGenerator {
             xr_hat_dot: Vector3::zeros(),
             xr_hat_ddot: Vector3::zeros(),
             v_ob_hat: Vector3::zeros(),
-            v_ob_hat_dot: Vector3::zeros(),
             ob_int: Vector3::zeros(),
             v_d: Vector3::zeros(),
             a_d: Vector3::zeros(),
@@ -557,7 +555,6 @@ impl TrajectoryGenerator {
         let alpha = -(-p.k_ob_per_s * dt).exp_m1();
         let vob_old = self.v_ob_hat;
         self.v_ob_hat = vob_old + (v_ob_in - vob_old) * alpha;
-        self.v_ob_hat_dot = (self.v_ob_hat - vob_old) / dt;
 
         // Eq. (6), bounded (issue 18): the reference the airframe flies.
         // ẋ_d = ẋ̂_r + v̂_ob is saturated at v_max (repulsion may slow,
@@ -608,7 +605,6 @@ impl TrajectoryGenerator {
             self.xr_hat = v3(last.xr_hat);
             self.ob_int = v3(last.x_d) - v3(last.xr_hat);
             self.v_ob_hat = v3(last.v_ob_hat);
-            self.v_ob_hat_dot = Vector3::zeros();
             self.xr_hat_dot = sat3(v3(last.v_d) - v3(last.v_ob_hat), self.p.v_max_mps);
             self.v_d = sat3(v3(last.v_d), self.p.v_max_mps);
             self.a_d = sat3(v3(last.a_d), self.p.a_ref_max_mps2);
@@ -629,7 +625,6 @@ impl TrajectoryGenerator {
             self.xr_hat_dot = Vector3::zeros();
             self.xr_hat_ddot = Vector3::zeros();
             self.v_ob_hat = Vector3::zeros();
-            self.v_ob_hat_dot = Vector3::zeros();
             self.v_d = Vector3::zeros();
             self.a_d = Vector3::zeros();
             if last.yaw_d_rad.is_finite() {
